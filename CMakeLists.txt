@@ -1,0 +1,82 @@
+cmake_minimum_required(VERSION 3.22)
+project(changedet VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+# -O2 for releases (CMake's default is -O3).
+set(CMAKE_CXX_FLAGS_RELEASE "-O2 -DNDEBUG")
+set(CMAKE_CXX_FLAGS_RELWITHDEBINFO "-O2 -g -DNDEBUG")
+
+option(CHANGEDET_BUILD_PYTHON "Build the pybind11 module" ON)
+option(CHANGEDET_BUILD_TESTS "Build the tests" ON)
+option(CHANGEDET_NATIVE "Tune for this machine (-march=native)" OFF)
+set(CHANGEDET_SANITIZE "" CACHE STRING "Sanitizers, e.g. address,undefined or thread")
+
+list(APPEND CMAKE_MODULE_PATH ${PROJECT_SOURCE_DIR}/cmake)
+include(GNUInstallDirs)
+include(ChangedetHelpers)
+
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs videoio features2d calib3d video flann dnn)
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(flann CONFIG REQUIRED)
+find_package(Threads REQUIRED)
+
+add_compile_options(-Wall -Wextra)
+if(CHANGEDET_NATIVE)
+  add_compile_options(-march=native)
+else()
+  # popcnt is in every x86-64 CPU of the last 15 years; the Hamming search relies on it.
+  if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
+    add_compile_options(-mpopcnt)
+  endif()
+endif()
+if(CHANGEDET_SANITIZE)
+  add_compile_options(-fsanitize=${CHANGEDET_SANITIZE} -fno-omit-frame-pointer -fno-sanitize-recover=all)
+  add_link_options(-fsanitize=${CHANGEDET_SANITIZE})
+endif()
+
+set(CHANGEDET_SHARED_DATA_DIR "${PROJECT_SOURCE_DIR}/../shared/data" CACHE PATH "Real test data (skipped when absent)")
+set(CHANGEDET_OPENCV_DATA_DIR "/usr/share/doc/opencv-doc/examples/data" CACHE PATH "opencv-doc test images")
+set(CHANGEDET_ONNX_DATA_DIR "/usr/share/libonnx-testdata/data" CACHE PATH "libonnx-testdata models")
+
+configure_file(cmake/version.hpp.in ${PROJECT_BINARY_DIR}/include/changedet/version.hpp @ONLY)
+
+if(CHANGEDET_BUILD_TESTS)
+  enable_testing()
+  find_package(Catch2 REQUIRED)
+  include(Catch)
+  add_library(changedet_catch_main OBJECT tests/cpp/catch_main.cpp)
+  target_link_libraries(changedet_catch_main PUBLIC Catch2::Catch2)
+endif()
+
+# Components: every folder of src/ with a CMakeLists.txt is one (see cmake/ChangedetHelpers.cmake).
+add_subdirectory(src)
+add_subdirectory(examples)
+if(CHANGEDET_BUILD_PYTHON)
+  add_subdirectory(python)
+endif()
+if(CHANGEDET_BUILD_TESTS)
+  add_subdirectory(tests)
+endif()
+
+# ---- install + exported package -------------------------------------------------------
+install(DIRECTORY include/changedet DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(FILES ${PROJECT_BINARY_DIR}/include/changedet/version.hpp DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/changedet)
+install(TARGETS changedet EXPORT changedetTargets
+        LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
+        ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
+        RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR}
+        INCLUDES DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(EXPORT changedetTargets NAMESPACE changedet:: DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/changedet)
+include(CMakePackageConfigHelpers)
+configure_package_config_file(cmake/changedetConfig.cmake.in ${PROJECT_BINARY_DIR}/changedetConfig.cmake
+                              INSTALL_DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/changedet)
+write_basic_package_version_file(${PROJECT_BINARY_DIR}/changedetConfigVersion.cmake COMPATIBILITY SameMinorVersion)
+install(FILES ${PROJECT_BINARY_DIR}/changedetConfig.cmake ${PROJECT_BINARY_DIR}/changedetConfigVersion.cmake
+        DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/changedet)

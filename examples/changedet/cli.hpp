@@ -1,0 +1,81 @@
+// The command-line front end: a registry of subcommands and a strict option parser.
+// Exit codes (INTERFACES.md): 0 success, 2 bad usage, 1 runtime error (one line on stderr).
+#pragma once
+
+#include <functional>
+#include <map>
+#include <optional>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+namespace changedet::cli {
+
+/// Bad command-line usage: exit code 2.
+class UsageError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+struct OptionSpec {
+  std::string name;         ///< without the leading "--"
+  std::string value_name;   ///< empty for a flag
+  std::string help;
+  std::string default_value;
+  bool required = false;
+};
+
+/// Parsed arguments of one subcommand.
+class Args {
+ public:
+  bool has(const std::string& name) const { return values_.count(name) > 0; }
+  bool flag(const std::string& name) const { return has(name); }
+  std::string get(const std::string& name) const;  ///< value, else default; "" when neither
+  std::optional<std::string> maybe(const std::string& name) const;
+  int get_int(const std::string& name) const;
+  double get_double(const std::string& name) const;
+  const std::vector<std::string>& positional() const { return positional_; }
+
+  std::map<std::string, std::string> values_;
+  std::map<std::string, std::string> defaults_;
+  std::vector<std::string> positional_;
+};
+
+struct Command {
+  std::string name;     ///< "simulate" or two words, "map build"
+  std::string summary;  ///< one line for the overview
+  std::string usage;    ///< e.g. "--out DIR [--frames N]"
+  std::vector<OptionSpec> options;
+  int positional = 0;   ///< number of required positional arguments
+  std::vector<std::string> positional_names;
+  std::function<int(const Args&)> run;
+};
+
+/// Registers a command at static-initialisation time.
+struct Register {
+  explicit Register(Command c);
+};
+
+const std::map<std::string, Command>& commands();
+
+/// Parses argv for a command; throws UsageError on unknown options or missing values.
+Args parse(const Command& cmd, const std::vector<std::string>& argv);
+std::string help_text(const Command& cmd);
+
+/// Progress bar on stderr; silent when stderr is not a terminal.
+class Progress {
+ public:
+  Progress(std::string label, std::size_t total);
+  ~Progress();
+  void update(std::size_t done);
+  void finish();
+
+ private:
+  std::string label_;
+  std::size_t total_;
+  bool tty_;
+  int last_percent_ = -1;
+  bool finished_ = false;
+};
+
+}  // namespace changedet::cli

@@ -1,0 +1,66 @@
+// changedet map info MAP [--json FILE]
+#include <iomanip>
+#include <iostream>
+
+#include "changedet/core.hpp"
+#include "cli.hpp"
+
+namespace changedet::cli {
+namespace {
+
+// Counts that the map's "meta" section (a JSON object written by whoever built the map)
+// may hold; absent ones are reported as 0.
+long long meta_count(const Json& meta, const char* key) {
+  return meta.contains(key) && meta.at(key).is_number() ? meta.at(key).as_int() : 0;
+}
+
+int run(const Args& a) {
+  const std::string path = a.positional()[0];
+  MapFileReader map(path);
+  map.verify_all();
+  Json meta = Json::object();
+  if (map.has_section("meta")) {
+    const auto v = map.view("meta");
+    meta = Json::parse(std::string(reinterpret_cast<const char*>(v.data), v.size), path + ": section 'meta'");
+  }
+  Json out = Json::object();
+  out["file"] = path;
+  out["format_version"] = map.format_version();
+  out["bytes"] = map.file_size();
+  for (const char* key : {"frames", "keyframes", "motion_words", "vocabulary_words"}) out[key] = meta_count(meta, key);
+  Json sections = Json::array();
+  for (const auto& s : map.sections()) {
+    Json j = Json::object();
+    j["name"] = s.name;
+    j["bytes"] = s.size;
+    sections.push_back(j);
+  }
+  out["sections"] = sections;
+  out["parameters"] = meta.contains("parameters") ? meta.at("parameters") : Json::object();
+
+  if (a.has("json")) {
+    out.write_file(a.get("json"));
+    if (a.get("json") == "-") return 0;
+  }
+  std::cout << path << ": changedet map, format " << map.format_version() << ", " << map.file_size()
+            << " bytes\n";
+  for (const char* key : {"frames", "keyframes", "motion_words", "vocabulary_words"})
+    std::cout << "  " << std::left << std::setw(18) << key << out.at(key).as_int() << "\n";
+  std::cout << "  sections:\n";
+  for (const auto& s : map.sections())
+    std::cout << "    " << std::left << std::setw(32) << s.name << std::right << std::setw(14) << s.size
+              << " bytes\n";
+  if (out.at("parameters").size() > 0) std::cout << "  parameters: " << out.at("parameters").dump() << "\n";
+  return 0;
+}
+
+const Register reg({"map info",
+                    "prints what a map holds (frames, keyframes, words, bytes per part)",
+                    "[--json FILE]",
+                    {{"json", "FILE", "write the summary as JSON ('-' = stdout)", "", false}},
+                    1,
+                    {"MAP"},
+                    run});
+
+}  // namespace
+}  // namespace changedet::cli

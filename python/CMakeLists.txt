@@ -1,0 +1,30 @@
+# The Python package `changedet`: a pybind11 extension `_changedet` (one bind_*.cpp per
+# component, registered at static-init time) plus the pure-Python files of changedet/.
+if(NOT PYTHON_EXECUTABLE AND EXISTS /usr/bin/python3)
+  set(PYTHON_EXECUTABLE /usr/bin/python3 CACHE FILEPATH "Python interpreter")
+endif()
+find_package(pybind11 CONFIG REQUIRED)
+
+file(GLOB bind_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
+pybind11_add_module(_changedet ${bind_sources})
+target_link_libraries(_changedet PRIVATE changedet)
+target_include_directories(_changedet PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
+set(pkg_dir ${PROJECT_BINARY_DIR}/python/changedet)
+set_target_properties(_changedet PROPERTIES
+  LIBRARY_OUTPUT_DIRECTORY ${pkg_dir}
+  INSTALL_RPATH "$ORIGIN/../../..")
+
+# Pure-Python files are copied next to the extension at build time.
+file(GLOB py_files CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/changedet/*.py ${CMAKE_CURRENT_SOURCE_DIR}/changedet/*.pyi)
+set(copied)
+foreach(f ${py_files})
+  get_filename_component(n ${f} NAME)
+  add_custom_command(OUTPUT ${pkg_dir}/${n} COMMAND ${CMAKE_COMMAND} -E copy ${f} ${pkg_dir}/${n} DEPENDS ${f})
+  list(APPEND copied ${pkg_dir}/${n})
+endforeach()
+add_custom_target(changedet_python_files ALL DEPENDS ${copied})
+add_dependencies(_changedet changedet_python_files)
+
+set(CHANGEDET_PYTHON_INSTALL_DIR lib/python3/dist-packages CACHE STRING "Where the Python package is installed, below the prefix")
+install(TARGETS _changedet LIBRARY DESTINATION ${CHANGEDET_PYTHON_INSTALL_DIR}/changedet)
+install(FILES ${py_files} DESTINATION ${CHANGEDET_PYTHON_INSTALL_DIR}/changedet)

@@ -1,0 +1,420 @@
+#include "changedet/core/sequence.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <mutex>
+#include <regex>
+#include <sstream>
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
+
+#include "changedet/core/check.hpp"
+#include "changedet/core/map_file.hpp"
+
+namespace fs = std::filesystem;
+
+namespace changedet {
+namespace {
+
+bool is_image_file(const fs::path& p) {
+  std::string e = p.extension().string();
+  std::transform(e.begin(), e.end(), e.begin(), [](unsigned char c) { return std::tolower(c); });
+  return e == ".png" || e == ".jpg" || e == ".jpeg" || e == ".pgm" || e == ".ppm" || e == ".bmp" ||
+         e == ".tif" || e == ".tiff";
+}
+
+std::vector<std::string> list_images(const fs::path& dir) {
+  std::vector<std::string> out;
+  std::error_code ec;
+  for (fs::directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+    if (it->is_regular_file(ec) && is_image_file(it->path())) out.push_back(it->path().string());
+  }
+  CHANGEDET_IO_CHECK(!ec, dir.string() << ": cannot list folder: " << ec.message());
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+// Parses all whitespace-separated numbers of a line; false when a token is not a number.
+bool parse_numbers(const std::string& line, std::vector<double>& out) {
+  out.clear();
+  std::istringstream is(line);
+  std::string tok;
+  while (is >> tok) {
+    char* end = nullptr;
+    const double v = std::strtod(tok.c_str(), &end);
+    if (end == tok.c_str() || *end != '\0') return false;
+    out.push_back(v);
+  }
+  return true;
+}
+
+cv::Mat imread_checked(const std::string& file, int flags) {
+  std::error_code ec;
+  CHANGEDET_IO_CHECK(fs::is_regular_file(file, ec), file << ": image file is missing");
+  cv::Mat m = cv::imread(file, flags);
+  CHANGEDET_IO_CHECK(!m.empty(), file << ": cannot decode image");
+  return m;
+}
+
+const Frame& frame_at(const std::vector<Frame>& frames, std::size_t i, const std::string& where) {
+  CHANGEDET_CHECK(i < frames.size(), where << ": frame index " << i << " out of range (size "
+                                           << frames.size() << ")");
+  return frames[i];
+}
+
+// calib.txt: either "fx fy cx cy" on one line, or KITTI P0 (12 numbers, with or
+// without a "P0:" prefix).
+std::optional<CameraIntrinsics> read_calib(const std::string& file) {
+  std::ifstream in(file);
+  if (!in) return std::nullopt;
+  std::string line;
+  std::vector<double> v;
+  int lineno = 0;
+  while (std::getline(in, line)) {
+    ++lineno;
+    std::string body = line;
+    const auto colon = line.find(':');
+    if (colon != std::string::npos) {
+      const std::string key = line.substr(0, colon);
+      if (key != "P0") continue;  // other KITTI lines (P1.., Tr) do not concern the left camera
+      body = line.substr(colon + 1);
+    }
+    if (body.find_first_not_of(" \t\r") == std::string::npos) continue;
+    CHANGEDET_IO_CHECK(parse_numbers(body, v), file << ":" << lineno << ": not a list of numbers");
+    CameraIntrinsics k;
+    if (v.size() == 4) {
+      k = CameraIntrinsics(v[0], v[1], v[2], v[3]);
+    } else if (v.size() == 12) {
+      k = CameraIntrinsics(v[0], v[5], v[2], v[6]);
+    } else {
+      throw IoError(file + ":" + std::to_string(lineno) + ": expected 4 numbers (fx fy cx cy) or 12 (P0), got " +
+                    std::to_string(v.size()));
+    }
+    try {
+      k.check();
+    } catch (const std::invalid_argument& e) {
+      throw IoError(file + ":" + std::to_string(lineno) + ": " + e.what());
+    }
+    return k;
+  }
+  throw IoError(file + ": no intrinsics found");
+}
+
+void attach_poses(std::vector<Frame>& frames, const std::string& poses_file) {
+  std::error_code ec;
+  if (!fs::exists(poses_file, ec)) return;
+  const std::vector<Pose> poses = read_poses_file(poses_file);
+  CHANGEDET_IO_CHECK(poses.size() == frames.size(), poses_file << ": " << poses.size()
+                                                               << " poses for " << frames.size()
+                                                               << " images");
+  for (std::size_t i = 0; i < frames.size(); ++i) frames[i].pose = poses[i];
+}
+
+std::optional<CameraIntrinsics> with_image_size(std::optional<CameraIntrinsics> k,
+                                                const std::vector<Frame>& frames) {
+  if (!k || frames.empty() || frames[0].image_path.empty()) return k;
+  // Read only the header-level size of the first image; cheap and tells users the size.
+  const cv::Mat first = cv::imread(frames[0].image_path, cv::IMREAD_UNCHANGED);
+  if (!first.empty()) {
+    k->width = first.cols;
+    k->height = first.rows;
+  }
+  return k;
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------
+
+std::vector<Pose> read_poses_file(const std::string& file) {
+  std::ifstream in(file);
+  CHANGEDET_IO_CHECK(in, file << ": cannot open poses file");
+  std::vector<Pose> poses;
+  std::string line;
+  std::vector<double> v;
+  int lineno = 0;
+  while (std::getline(in, line)) {
+    ++lineno;
+    if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
+    CHANGEDET_IO_CHECK(parse_numbers(line, v) && v.size() == 12,
+                       file << ":" << lineno << ": expected 12 numbers (row-major 3x4 pose)");
+    std::array<double, 12> a{};
+    std::copy(v.begin(), v.end(), a.begin());
+    for (double x : a) CHANGEDET_IO_CHECK(std::isfinite(x), file << ":" << lineno << ": non-finite number");
+    poses.push_back(Pose::from_row_major(a));
+  }
+  return poses;
+}
+
+void write_poses_file(const std::string& file, const std::vector<Pose>& poses) {
+  std::ostringstream os;
+  os.precision(12);
+  for (const Pose& p : poses) {
+    const auto a = p.to_row_major();
+    for (int i = 0; i < 12; ++i) os << (i ? " " : "") << a[i];
+    os << "\n";
+  }
+  const std::string s = os.str();
+  write_file_atomically(file, s.data(), s.size());
+}
+
+bool Sequence::has_poses() const {
+  if (empty()) return false;
+  for (std::size_t i = 0; i < size(); ++i)
+    if (!frame(i).pose) return false;
+  return true;
+}
+
+double Sequence::path_length() const {
+  double len = 0;
+  for (std::size_t i = 1; i < size(); ++i) {
+    const auto& a = frame(i - 1).pose;
+    const auto& b = frame(i).pose;
+    if (a && b) len += (b->center() - a->center()).norm();
+  }
+  return len;
+}
+
+std::unique_ptr<Sequence> Sequence::Open(const std::string& path) {
+  std::error_code ec;
+  CHANGEDET_IO_CHECK(fs::exists(path, ec), path << ": no such file or folder");
+  if (fs::is_directory(path, ec)) {
+    if (SequenceFolder::Detect(path)) return std::make_unique<SequenceFolder>(path);
+    if (KittiSequence::Detect(path)) return std::make_unique<KittiSequence>(path);
+    if (MalagaSequence::Detect(path)) return std::make_unique<MalagaSequence>(path);
+    throw IoError(path + ": not a sequence folder (no images/, image_0/, image_l/ or Malaga images)");
+  }
+  return std::make_unique<VideoSequence>(path);
+}
+
+// ---------------------------------------------------------------------------------------
+// Sequence folder
+
+bool SequenceFolder::Detect(const std::string& dir) {
+  std::error_code ec;
+  return fs::is_directory(fs::path(dir) / "images", ec);
+}
+
+SequenceFolder::SequenceFolder(const std::string& dir) : dir_(dir) {
+  const fs::path root(dir);
+  std::error_code ec;
+  CHANGEDET_IO_CHECK(fs::is_directory(root / "images", ec), dir << ": no images/ folder");
+  const auto files = list_images(root / "images");
+  for (std::size_t i = 0; i < files.size(); ++i) {
+    Frame f;
+    f.index = static_cast<int>(i);
+    f.timestamp = static_cast<double>(i);
+    f.image_path = files[i];
+    frames_.push_back(std::move(f));
+  }
+  attach_poses(frames_, (root / "poses.txt").string());
+  intrinsics_ = with_image_size(read_calib((root / "calib.txt").string()), frames_);
+}
+
+const Frame& SequenceFolder::frame(std::size_t i) const { return frame_at(frames_, i, dir_); }
+
+cv::Mat SequenceFolder::load_image(std::size_t i, int flags) const {
+  return imread_checked(frame(i).image_path, flags);
+}
+
+// ---------------------------------------------------------------------------------------
+// KITTI
+
+bool KittiSequence::Detect(const std::string& dir) {
+  std::error_code ec;
+  const fs::path r(dir);
+  return fs::is_directory(r / "image_0", ec) || fs::is_directory(r / "image_l", ec);
+}
+
+KittiSequence::KittiSequence(const std::string& dir) : dir_(dir) {
+  const fs::path root(dir);
+  std::error_code ec;
+  fs::path images = root / "image_0";
+  if (!fs::is_directory(images, ec)) images = root / "image_l";
+  CHANGEDET_IO_CHECK(fs::is_directory(images, ec), dir << ": no image_0/ or image_l/ folder");
+  const auto files = list_images(images);
+  std::vector<double> times;
+  {
+    std::ifstream tin((root / "times.txt").string());
+    double t;
+    while (tin >> t) times.push_back(t);
+  }
+  for (std::size_t i = 0; i < files.size(); ++i) {
+    Frame f;
+    f.index = static_cast<int>(i);
+    f.timestamp = times.size() == files.size() ? times[i] : static_cast<double>(i);
+    f.image_path = files[i];
+    frames_.push_back(std::move(f));
+  }
+  attach_poses(frames_, (root / "poses.txt").string());
+  intrinsics_ = with_image_size(read_calib((root / "calib.txt").string()), frames_);
+}
+
+const Frame& KittiSequence::frame(std::size_t i) const { return frame_at(frames_, i, dir_); }
+
+cv::Mat KittiSequence::load_image(std::size_t i, int flags) const {
+  return imread_checked(frame(i).image_path, flags);
+}
+
+// ---------------------------------------------------------------------------------------
+// Malaga Urban
+
+namespace {
+
+const std::regex& malaga_name() {
+  static const std::regex re(R"(img_CAMERA1_([0-9]+(\.[0-9]+)?)_left\.jpg)");
+  return re;
+}
+
+fs::path malaga_image_dir(const fs::path& root) {
+  std::error_code ec;
+  for (fs::directory_iterator it(root, ec), end; !ec && it != end; it.increment(ec)) {
+    const std::string n = it->path().filename().string();
+    if (it->is_directory(ec) && n.size() > 7 && n.compare(n.size() - 7, 7, "_Images") == 0) return it->path();
+  }
+  return root;
+}
+
+std::vector<std::pair<double, std::string>> malaga_images(const fs::path& root) {
+  std::vector<std::pair<double, std::string>> out;
+  const fs::path dir = malaga_image_dir(root);
+  std::error_code ec;
+  for (fs::directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+    std::smatch m;
+    const std::string n = it->path().filename().string();
+    if (std::regex_match(n, m, malaga_name())) out.emplace_back(std::stod(m[1].str()), it->path().string());
+  }
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+}  // namespace
+
+bool MalagaSequence::Detect(const std::string& dir) { return !malaga_images(dir).empty(); }
+
+MalagaSequence::MalagaSequence(const std::string& dir) : dir_(dir) {
+  const auto images = malaga_images(dir);
+  CHANGEDET_IO_CHECK(!images.empty(), dir << ": no img_CAMERA1_<time>_left.jpg images");
+  for (std::size_t i = 0; i < images.size(); ++i) {
+    Frame f;
+    f.index = static_cast<int>(i);
+    f.timestamp = images[i].first;
+    f.image_path = images[i].second;
+    frames_.push_back(std::move(f));
+  }
+  // The rectified 1024x768 left camera of the Malaga Urban dataset.
+  intrinsics_ = CameraIntrinsics(795.11588, 795.11588, 517.12973, 395.59665, 1024, 768);
+
+  // GPS file: "% Time Lat Lon Alt fix #sats speed dir LocalX LocalY LocalZ ..." (comment lines '%').
+  fs::path gps;
+  std::error_code ec;
+  for (fs::directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+    const std::string n = it->path().filename().string();
+    if (n.size() > 8 && n.compare(n.size() - 8, 8, "_GPS.txt") == 0) gps = it->path();
+  }
+  if (gps.empty()) return;
+  std::ifstream in(gps.string());
+  CHANGEDET_IO_CHECK(in, gps.string() << ": cannot open GPS file");
+  std::vector<std::pair<double, Eigen::Vector3d>> fixes;
+  std::string line;
+  std::vector<double> v;
+  int lineno = 0;
+  while (std::getline(in, line)) {
+    ++lineno;
+    if (line.empty() || line[0] == '%' || line.find_first_not_of(" \t\r") == std::string::npos) continue;
+    CHANGEDET_IO_CHECK(parse_numbers(line, v) && v.size() >= 11,
+                       gps.string() << ":" << lineno << ": expected at least 11 numbers");
+    // Local X (east), Y (north), Z (up) -> camera-style world: x right(east), y down, z forward(north).
+    fixes.emplace_back(v[0], Eigen::Vector3d(v[8], -v[10], v[9]));
+  }
+  if (fixes.size() < 2) return;
+  std::sort(fixes.begin(), fixes.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+  const auto position_at = [&](double t) {
+    if (t <= fixes.front().first) return fixes.front().second;
+    if (t >= fixes.back().first) return fixes.back().second;
+    const auto hi = std::lower_bound(fixes.begin(), fixes.end(), t,
+                                     [](const auto& f, double x) { return f.first < x; });
+    const auto lo = hi - 1;
+    const double a = (t - lo->first) / std::max(1e-9, hi->first - lo->first);
+    return Eigen::Vector3d((1 - a) * lo->second + a * hi->second);
+  };
+  std::vector<Eigen::Vector3d> pos;
+  for (const auto& f : frames_) pos.push_back(position_at(f.timestamp));
+  double heading = 0;
+  for (std::size_t i = 0; i < frames_.size(); ++i) {
+    // Heading from the local direction of travel; kept from the last move when standing still.
+    const std::size_t a = i == 0 ? 0 : i - 1, b = std::min(i + 1, frames_.size() - 1);
+    const Eigen::Vector3d d = pos[b] - pos[a];
+    if (std::hypot(d.x(), d.z()) > 0.05) heading = std::atan2(d.x(), d.z());
+    // Camera yaw about the (down-pointing) y axis so that z looks along the travel direction.
+    const Eigen::Matrix3d R = Eigen::AngleAxisd(heading, Eigen::Vector3d::UnitY()).toRotationMatrix();
+    frames_[i].pose = Pose(R, pos[i]);
+  }
+}
+
+const Frame& MalagaSequence::frame(std::size_t i) const { return frame_at(frames_, i, dir_); }
+
+cv::Mat MalagaSequence::load_image(std::size_t i, int flags) const {
+  return imread_checked(frame(i).image_path, flags);
+}
+
+// ---------------------------------------------------------------------------------------
+// Video
+
+struct VideoSequence::Decoder {
+  std::mutex mutex;
+  cv::VideoCapture cap;
+  long next = 0;  // index of the frame the capture will return next
+};
+
+VideoSequence::VideoSequence(const std::string& file) : file_(file), decoder_(new Decoder) {
+  std::error_code ec;
+  CHANGEDET_IO_CHECK(fs::is_regular_file(file, ec), file << ": video file is missing");
+  CHANGEDET_IO_CHECK(decoder_->cap.open(file), file << ": cannot open as a video");
+  long n = static_cast<long>(decoder_->cap.get(cv::CAP_PROP_FRAME_COUNT));
+  double fps = decoder_->cap.get(cv::CAP_PROP_FPS);
+  if (!(fps > 0 && fps < 1000)) fps = 0;
+  if (n <= 0) {
+    // Some containers do not say; count by decoding once (no images are kept).
+    cv::Mat m;
+    n = 0;
+    while (decoder_->cap.grab()) ++n;
+    decoder_->cap.set(cv::CAP_PROP_POS_FRAMES, 0);
+  }
+  CHANGEDET_IO_CHECK(n > 0, file << ": video has no frames");
+  for (long i = 0; i < n; ++i) {
+    Frame f;
+    f.index = static_cast<int>(i);
+    f.timestamp = fps > 0 ? i / fps : static_cast<double>(i);
+    frames_.push_back(std::move(f));
+  }
+}
+
+VideoSequence::~VideoSequence() = default;
+
+const Frame& VideoSequence::frame(std::size_t i) const { return frame_at(frames_, i, file_); }
+
+cv::Mat VideoSequence::load_image(std::size_t i, int flags) const {
+  frame(i);
+  std::lock_guard<std::mutex> lock(decoder_->mutex);
+  auto& d = *decoder_;
+  if (static_cast<long>(i) != d.next) {
+    d.cap.set(cv::CAP_PROP_POS_FRAMES, static_cast<double>(i));
+    d.next = static_cast<long>(i);
+  }
+  cv::Mat m;
+  CHANGEDET_IO_CHECK(d.cap.read(m) && !m.empty(), file_ << ": cannot decode frame " << i);
+  ++d.next;
+  if ((flags & cv::IMREAD_COLOR) == 0 && flags != cv::IMREAD_UNCHANGED && m.channels() == 3) {
+    cv::Mat g;
+    cv::cvtColor(m, g, cv::COLOR_BGR2GRAY);
+    return g;
+  }
+  return m;
+}
+
+}  // namespace changedet

@@ -1,0 +1,25 @@
+# C++ unit tests are declared by each component's CMakeLists (changedet_add_test).
+
+# Python tests through ctest with the same interpreter the module was built for.
+if(CHANGEDET_BUILD_PYTHON)
+  file(GLOB py_tests ${CMAKE_CURRENT_SOURCE_DIR}/python/test_*.py)
+  foreach(t ${py_tests})
+    get_filename_component(name ${t} NAME_WE)
+    add_test(NAME "python: ${name}"
+             COMMAND ${PYTHON_EXECUTABLE} -m pytest -q -p no:cacheprovider ${t})
+    set_tests_properties("python: ${name}" PROPERTIES LABELS python
+      ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;CHANGEDET_BIN=$<TARGET_FILE:changedet_cli>;CHANGEDET_SHARED_DATA_DIR=${CHANGEDET_SHARED_DATA_DIR};CHANGEDET_TEST_TMP_DIR=${PROJECT_BINARY_DIR}/test_tmp")
+  endforeach()
+endif()
+
+# Install the tree into a prefix, then build and run a tiny consumer project against it.
+add_test(NAME "install: consumer project"
+         COMMAND ${CMAKE_COMMAND}
+           -DBUILD_DIR=${PROJECT_BINARY_DIR}
+           -DSOURCE_DIR=${CMAKE_CURRENT_SOURCE_DIR}/install
+           -DWORK_DIR=${PROJECT_BINARY_DIR}/test_tmp/install
+           -DPYTHON_EXECUTABLE=${PYTHON_EXECUTABLE}
+           -DCHECK_PYTHON=${CHANGEDET_BUILD_PYTHON}
+           -DPYTHON_INSTALL_DIR=${CHANGEDET_PYTHON_INSTALL_DIR}
+           -P ${CMAKE_CURRENT_SOURCE_DIR}/install/run_install_test.cmake)
+set_tests_properties("install: consumer project" PROPERTIES LABELS install RUN_SERIAL TRUE)
