@@ -79,3 +79,24 @@ class Progress {
 };
 
 }  // namespace changedet::cli
+
+namespace changedet::cli {
+
+/// One row of `changedet bench`: the component's time and an in-run baseline's time on
+/// the same data (ratio = baseline_ms / ms).
+struct BenchRow {
+  std::string name;
+  double ms = 0;
+  std::string baseline;
+  double baseline_ms = 0;
+  std::string note;  ///< what was measured (sizes, agreement with the baseline)
+};
+
+/// Registers a benchmark at static-initialisation time; `quick` asks for a small problem
+/// (used by the test suite to check that every benchmark runs).
+struct RegisterBench {
+  RegisterBench(std::string name, std::function<BenchRow(bool quick)> run);
+};
+const std::vector<std::pair<std::string, std::function<BenchRow(bool)>>>& benches();
+
+}  // namespace changedet::cli

@@ -24,6 +24,6 @@ message(STATUS "installed program: ${last_out}")
 if(CHECK_PYTHON)
   set(site ${prefix}/${PYTHON_INSTALL_DIR})
   run(${CMAKE_COMMAND} -E env PYTHONPATH=${site} ${PYTHON_EXECUTABLE} -c
-      "import changedet, sys; print(changedet.__version__); assert changedet.__file__.startswith('${prefix}')")
+      "import changedet\nprint(changedet.__version__)\nassert changedet.__file__.startswith('${prefix}')")
   message(STATUS "installed python package: ${last_out}")
 endif()

@@ -117,4 +117,15 @@ struct Track {
   const cv::Point2f& at_frame(int frame) const { return points.at(frame - start_frame); }
 };
 
+/// What the change scorer asks of a motion prior: is the image motion from a query
+/// feature at (xq, yq) to its matched reference feature at (xr, yr) one that static
+/// scene points never show? Implemented by the motion prior component (MotionVocabulary);
+/// the scorer sees only this interface, so a no-prior mode is simply a null pointer.
+class MotionAnomalyTest {
+ public:
+  virtual ~MotionAnomalyTest() = default;
+  /// Coordinates in pixels of an image of `image_width` columns (thresholds scale with it).
+  virtual bool is_anomalous(float xq, float yq, float xr, float yr, int image_width) const = 0;
+};
+
 }  // namespace changedet
