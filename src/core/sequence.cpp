@@ -374,7 +374,8 @@ struct VideoSequence::Decoder {
 VideoSequence::VideoSequence(const std::string& file) : file_(file), decoder_(new Decoder) {
   std::error_code ec;
   CHANGEDET_IO_CHECK(fs::is_regular_file(file, ec), file << ": video file is missing");
-  CHANGEDET_IO_CHECK(decoder_->cap.open(file), file << ": cannot open as a video");
+  // FFmpeg explicitly: predictable seeking and no GStreamer pipeline (which leaks at exit).
+  CHANGEDET_IO_CHECK(decoder_->cap.open(file, cv::CAP_FFMPEG), file << ": cannot open as a video");
   long n = static_cast<long>(decoder_->cap.get(cv::CAP_PROP_FRAME_COUNT));
   double fps = decoder_->cap.get(cv::CAP_PROP_FPS);
   if (!(fps > 0 && fps < 1000)) fps = 0;
