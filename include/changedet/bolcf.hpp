@@ -1,0 +1,350 @@
+// BoLCF localization (SPEC.md §3): a grid of local descriptors per image, a fine
+// hierarchical k-means vocabulary (up to 2^20 words, 20-bit codes), and NBNN ranking of
+// the map images,
+//     D(q, ref) = sum over query features f of  min over ref's words w of ||f - exemplar(w)||,
+// smaller = more similar. Exact brute force is the reference; the fast search (an inverted
+// file over the query features' nearest words giving lower bounds, then exact re-ranking in
+// bound order) reports whether its top-R is proven exact and is measured against the exact
+// one (recall of the exact top-R).
+//
+// Typical use (what the facade does):
+//   auto ex = LocalFeatureExtractor::Create(LocalFeatureOptions{});      // built-in default
+//   auto vocab = std::make_shared<const Vocabulary>(train_vocabulary(training_seq, opts));
+//   BolcfIndex index(vocab);
+//   index.add(frame, vocab->encode(ex->extract(image).descriptors));
+//   auto top = index.query(ex->extract(query).descriptors, QueryOptions{});  // top_r = 10
+// or all at once with BolcfLocalizer (build from a Sequence, save/load as map sections).
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <unordered_map>
+#include <vector>
+
+#include <opencv2/core.hpp>
+
+#include "changedet/core.hpp"
+
+namespace changedet {
+
+// ---------------------------------------------------------------------------------------
+// Local features
+// ---------------------------------------------------------------------------------------
+
+/// A grid of D-dimensional descriptors of one image: row i of `descriptors` (CV_32F) is the
+/// descriptor at `positions[i]` (pixels of the input image).
+struct LocalFeatures {
+  cv::Mat descriptors;
+  std::vector<cv::Point2f> positions;
+  cv::Size image_size;
+
+  std::size_t size() const { return positions.size(); }
+  int dimension() const { return descriptors.cols; }
+};
+
+/// Options of a local feature extractor. `type` picks the extractor:
+///   "dense_rootsift" (built-in default, no download): SIFT-like 4x4x8 gradient-orientation
+///                    histograms on a grid_cols x grid_rows grid, one 128-D RootSIFT block per
+///                    patch scale, concatenated (D = 128 * patch_scales.size());
+///   "dnn":           any network OpenCV's dnn module reads (ONNX, Caffe, TensorFlow); the
+///                    output blob (1 x C x H x W) of `layer` gives H*W descriptors of C dims.
+struct LocalFeatureOptions {
+  std::string type = "dense_rootsift";
+  // --- dense_rootsift ---
+  int grid_cols = 13;   ///< 13 x 13 = 169 positions, as CaffeNet conv5 in the paper
+  int grid_rows = 13;
+  int image_width = 320;  ///< images are resized to this width first (0 = keep)
+  /// Patch side lengths as fractions of the (resized) image width, one 128-D block each.
+  std::vector<double> patch_scales = {0.125, 0.25};
+  bool root = true;     ///< RootSIFT (L1 normalise + sqrt) after SIFT's clip at 0.2
+  bool equalize = false;  ///< CLAHE on the gray image before gradients
+  // --- dnn ---
+  std::string model;      ///< weights file (.onnx, .caffemodel, .pb)
+  std::string config;     ///< .prototxt / .pbtxt when the framework needs one
+  std::string framework;  ///< "" = from the file extension
+  std::string layer;      ///< output layer name ("" = the network's last output)
+  int input_width = 227, input_height = 227;
+  cv::Scalar mean = cv::Scalar(104, 117, 123);  ///< subtracted (in input channel order)
+  double scale = 1.0;     ///< multiplies pixel values after the mean subtraction
+  bool swap_rb = false;   ///< BGR -> RGB before the network
+  bool l2_normalize = true;  ///< unit-length descriptors (dnn)
+
+  /// Throws std::invalid_argument naming the bad field.
+  void check() const;
+  /// As JSON (stored in maps as section bolcf.extractor) and back.
+  Json to_json() const;
+  static LocalFeatureOptions from_json(const Json& j);
+};
+
+/// A local feature extractor: image -> grid of descriptors.
+class LocalFeatureExtractor {
+ public:
+  virtual ~LocalFeatureExtractor() = default;
+  /// The extractor `options.type` names. Throws std::invalid_argument on bad options and
+  /// IoError when a dnn model cannot be read.
+  static std::unique_ptr<LocalFeatureExtractor> Create(const LocalFeatureOptions& options);
+
+  /// Descriptors of an 8-bit gray, BGR or BGRA image. Thread-safe.
+  virtual LocalFeatures extract(const cv::Mat& image) const = 0;
+  /// Descriptor length D.
+  virtual int dimension() const = 0;
+  virtual const LocalFeatureOptions& options() const = 0;
+};
+
+/// Built-in dense RootSIFT grid (type "dense_rootsift").
+class DenseRootSiftExtractor : public LocalFeatureExtractor {
+ public:
+  explicit DenseRootSiftExtractor(const LocalFeatureOptions& options);
+  LocalFeatures extract(const cv::Mat& image) const override;
+  int dimension() const override { return 128 * static_cast<int>(options_.patch_scales.size()); }
+  const LocalFeatureOptions& options() const override { return options_; }
+
+ private:
+  LocalFeatureOptions options_;
+};
+
+/// A network read by OpenCV's dnn module (type "dnn"). Queries are serialised by a mutex
+/// (cv::dnn::Net is not re-entrant), so one extractor may be shared by threads.
+class DnnFeatureExtractor : public LocalFeatureExtractor {
+ public:
+  explicit DnnFeatureExtractor(const LocalFeatureOptions& options);
+  ~DnnFeatureExtractor() override;
+  LocalFeatures extract(const cv::Mat& image) const override;
+  /// C of the chosen layer (found by a forward pass of a blank image at construction).
+  int dimension() const override { return dimension_; }
+  const LocalFeatureOptions& options() const override { return options_; }
+  /// Runs the network on a ready-made N-D input blob and returns the chosen layer's output.
+  cv::Mat forward_blob(const cv::Mat& blob) const;
+  /// Descriptors from an output blob 1 x C x H x W: H*W rows of C, positions at the cell
+  /// centres scaled to an image of `image_size`.
+  LocalFeatures features_from_blob(const cv::Mat& out, cv::Size image_size) const;
+
+ private:
+  struct Impl;
+  LocalFeatureOptions options_;
+  std::unique_ptr<Impl> impl_;
+  int dimension_ = 0;
+};
+
+/// Reads an ONNX TensorProto file (.pb, as in the ONNX test data sets) holding a float
+/// tensor (raw_data or float_data) into an N-D CV_32F cv::Mat with the tensor's dims.
+/// Throws IoError naming the file on anything else.
+cv::Mat read_onnx_tensor(const std::string& path);
+
+// ---------------------------------------------------------------------------------------
+// Vocabulary
+// ---------------------------------------------------------------------------------------
+
+/// Hierarchical k-means (SPEC: up to 2^20 words, 20-bit codes).
+struct VocabularyOptions {
+  int words = 1 << 20;     ///< maximum number of words (leaves), 2..2^20
+  int branching = 32;      ///< children per node
+  int iterations = 10;     ///< k-means iterations per node
+  int max_node_samples = 20000;  ///< k-means runs on at most this many points per node
+  /// train_vocabulary(Sequence) uses frames evenly spread so that at most this many
+  /// descriptors are collected.
+  std::size_t max_train_descriptors = 2000000;
+  std::uint64_t seed = 1;
+  void check() const;
+};
+
+struct VocabularyStats {
+  std::size_t descriptors = 0;  ///< training descriptors
+  int words = 0;                ///< leaves made
+  int depth = 0;                ///< tree levels
+  int nodes = 0;
+  double mean_quantization_error = 0;  ///< mean ||f - exemplar(word(f))|| over training set
+  double ms = 0;
+};
+
+/// A vocabulary tree whose leaves are the words; a word's exemplar f̄(w) is the mean of
+/// its training descriptors. Immutable after training/loading; all queries thread-safe.
+class Vocabulary {
+ public:
+  static constexpr int kMaxWords = 1 << 20;
+  static constexpr int kCodeBits = 20;
+  /// nearest_words() is exact (brute force) for vocabularies up to this size.
+  static constexpr int kExactNearestWordsBelow = 2048;
+
+  Vocabulary();
+  ~Vocabulary();
+  Vocabulary(Vocabulary&&) noexcept;
+  Vocabulary& operator=(Vocabulary&&) noexcept;
+
+  /// Trains on N x D CV_32F descriptors (N >= 2, finite values).
+  static Vocabulary train(const cv::Mat& descriptors, const VocabularyOptions& options = {},
+                          VocabularyStats* stats = nullptr);
+
+  int size() const;       ///< number of words W
+  int dimension() const;  ///< D
+  bool empty() const { return size() == 0; }
+  /// Word exemplars, W x D CV_32F (row w = f̄(w)).
+  const cv::Mat& exemplars() const;
+  /// The word of one descriptor (tree descent), and of each row of an N x D matrix.
+  std::uint32_t encode(const float* descriptor) const;
+  std::vector<std::uint32_t> encode(const cv::Mat& descriptors) const;
+  /// The k nearest words of each query row: exact for up to kExactNearestWordsBelow words,
+  /// else approximate (4 FLANN kd-trees over the exemplars, built on first use; `checks`
+  /// leaves visited). Output n x k, Euclidean distances,
+  /// ascending. Thread-safe.
+  void nearest_words(const cv::Mat& queries, int k, int checks, std::vector<std::uint32_t>& words,
+                     std::vector<float>& distances) const;
+
+  /// Serialised bytes (section "bolcf.vocabulary") and back; errors name `context`.
+  std::vector<std::uint8_t> to_bytes() const;
+  static Vocabulary from_bytes(const std::uint8_t* data, std::size_t size, const std::string& context);
+  void save(MapFileWriter& map) const;
+  static Vocabulary load(const MapFileReader& map);
+  /// A stand-alone vocabulary file (a map container holding bolcf.vocabulary).
+  void save_file(const std::string& path) const;
+  static Vocabulary load_file(const std::string& path);
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+/// Extracts the features of every frame of `seq` (in parallel) and trains a vocabulary.
+Vocabulary train_vocabulary(const Sequence& seq, const LocalFeatureExtractor& extractor,
+                            const VocabularyOptions& options = {}, VocabularyStats* stats = nullptr);
+
+// ---------------------------------------------------------------------------------------
+// NBNN index
+// ---------------------------------------------------------------------------------------
+
+struct QueryOptions {
+  int top_r = 10;            ///< SPEC R
+  bool exact = false;        ///< brute-force NBNN over every allowed map image
+  // fast search
+  int knn_words = 32;        ///< nearest words looked up per query feature
+  int flann_checks = 128;    ///< FLANN leaves checked per nearest-word search
+  int max_rerank = 200;      ///< exact re-rankings at most (bound order)
+  // exclusion: frames f with |f - exclude_frame| <= exclusion are left out (SPEC: 400)
+  int exclude_frame = -1;    ///< < 0: no exclusion
+  int exclusion = 0;
+  /// Optional extra mask: a frame is searched only when allowed(frame) is true.
+  std::function<bool(int frame)> allowed;
+  void check() const;
+};
+
+struct QueryResult {
+  int frame = 0;
+  double distance = 0;  ///< NBNN distance D(q, ref), exact
+};
+
+struct QueryStats {
+  bool exact = false;        ///< brute force was used
+  /// Fast search: it stopped because the next candidate's lower bound exceeded the R-th
+  /// exact distance, which proves the top-R exact when the nearest words found are the
+  /// true ones (FLANN is approximate, so recall is still measured, not assumed).
+  bool bound_stop = false;
+  std::size_t searched = 0;  ///< allowed map images
+  std::size_t reranked = 0;  ///< exact distances computed
+  double ms = 0;
+};
+
+/// The map's images as word codes, with an inverted file. add() is not thread-safe;
+/// const queries are (many threads may query one index).
+class BolcfIndex {
+ public:
+  explicit BolcfIndex(std::shared_ptr<const Vocabulary> vocabulary);
+
+  /// Adds a map image by its word codes (duplicates are dropped; at least one code, each
+  /// < vocabulary size). Frames must be unique.
+  void add(int frame, const std::vector<std::uint32_t>& codes);
+  /// Encodes N x D descriptors with the vocabulary and adds them.
+  void add_descriptors(int frame, const cv::Mat& descriptors);
+
+  /// The top-R map images for N x D query descriptors, best first.
+  std::vector<QueryResult> query(const cv::Mat& descriptors, const QueryOptions& options = {},
+                                 QueryStats* stats = nullptr) const;
+  /// Shorthand: fast query with a frame mask.
+  std::vector<QueryResult> query(const cv::Mat& descriptors, int top_r,
+                                 const std::function<bool(int frame)>& allowed) const;
+  /// Exact NBNN distance of the query to one stored frame.
+  double distance(const cv::Mat& descriptors, int frame) const;
+
+  std::size_t size() const { return frames_.size(); }
+  const std::vector<int>& frames() const { return frames_; }
+  /// Word codes of the i-th added image (sorted, unique).
+  const std::vector<std::uint32_t>& codes(std::size_t i) const { return codes_.at(i); }
+  const Vocabulary& vocabulary() const { return *vocab_; }
+  std::shared_ptr<const Vocabulary> vocabulary_ptr() const { return vocab_; }
+  /// Bytes the packed 20-bit codes take per image on average (section bolcf.index).
+  double bytes_per_image() const;
+
+  /// Section "bolcf.index" (frames and 20-bit packed codes; the vocabulary is separate).
+  std::vector<std::uint8_t> to_bytes() const;
+  static BolcfIndex from_bytes(const std::uint8_t* data, std::size_t size, const std::string& context,
+                               std::shared_ptr<const Vocabulary> vocabulary);
+  void save(MapFileWriter& map) const;
+  static BolcfIndex load(const MapFileReader& map, std::shared_ptr<const Vocabulary> vocabulary);
+
+  /// Share of `reference` frames (first top_r of it) found in `result`: recall of the
+  /// exact top-R.
+  static double recall(const std::vector<QueryResult>& reference, const std::vector<QueryResult>& result);
+
+ private:
+  double exact_distance(const cv::Mat& q, std::size_t entry, double stop_above) const;
+  std::shared_ptr<const Vocabulary> vocab_;
+  std::vector<int> frames_;
+  std::vector<std::vector<std::uint32_t>> codes_;
+  std::vector<std::vector<std::uint32_t>> postings_;  // word -> entries
+  std::unordered_map<int, std::size_t> entry_of_;     // frame -> entry
+};
+
+// ---------------------------------------------------------------------------------------
+// Localizer: extractor + vocabulary + index, as map sections bolcf.*
+// ---------------------------------------------------------------------------------------
+
+struct BolcfOptions {
+  LocalFeatureOptions features;
+  VocabularyOptions vocabulary;
+  /// Reads a YAML/JSON config (cv::FileStorage) with a `bolcf` mapping whose keys are the
+  /// option names above (e.g. bolcf: {grid_cols: 13, words: 65536, type: dnn, model: …}).
+  /// Unknown keys raise std::invalid_argument naming them.
+  static BolcfOptions from_config_file(const std::string& path);
+  Json to_json() const;
+};
+
+struct BolcfBuildStats {
+  std::size_t frames = 0;
+  int words = 0;
+  bool trained_on_map = false;   ///< no vocabulary was given: trained on the map's frames
+  VocabularyStats vocabulary;
+  double bytes_per_image = 0;
+  double extract_ms = 0;         ///< total extraction time
+};
+
+class BolcfLocalizer {
+ public:
+  BolcfLocalizer(std::unique_ptr<LocalFeatureExtractor> extractor, std::shared_ptr<const Vocabulary> vocabulary);
+
+  /// Builds the localization part of a map from every frame of `seq` (frame ids are the
+  /// frame indices). Without a vocabulary, one is trained on the sequence's own frames
+  /// (stats->trained_on_map). A given vocabulary must match the extractor's dimension.
+  static BolcfLocalizer build(const Sequence& seq, const BolcfOptions& options,
+                              std::shared_ptr<const Vocabulary> vocabulary = nullptr,
+                              BolcfBuildStats* stats = nullptr);
+
+  void add_image(int frame, const cv::Mat& image);
+  std::vector<QueryResult> localize(const cv::Mat& image, const QueryOptions& options = {},
+                                    QueryStats* stats = nullptr) const;
+
+  const LocalFeatureExtractor& extractor() const { return *extractor_; }
+  const Vocabulary& vocabulary() const { return index_.vocabulary(); }
+  const BolcfIndex& index() const { return index_; }
+  BolcfIndex& index() { return index_; }
+
+  /// Sections bolcf.extractor (JSON), bolcf.vocabulary, bolcf.index.
+  void save(MapFileWriter& map) const;
+  static BolcfLocalizer load(const MapFileReader& map);
+
+ private:
+  std::unique_ptr<LocalFeatureExtractor> extractor_;
+  BolcfIndex index_;
+};
+
+}  // namespace changedet

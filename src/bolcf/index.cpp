@@ -1,0 +1,268 @@
+// NBNN index over map images stored as 20-bit word codes, with an inverted file for the
+// fast (bound-and-rerank) search and brute force as the exact reference.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <unordered_set>
+
+#include <opencv2/core/hal/hal.hpp>
+
+#include "changedet/bolcf.hpp"
+
+namespace changedet {
+
+void QueryOptions::check() const {
+  CHANGEDET_CHECK(top_r >= 1, "QueryOptions.top_r: " << top_r << " (at least 1)");
+  CHANGEDET_CHECK(knn_words >= 1 && knn_words <= 4096, "QueryOptions.knn_words: " << knn_words << " not in 1..4096");
+  CHANGEDET_CHECK(flann_checks >= 1, "QueryOptions.flann_checks: " << flann_checks << " (at least 1)");
+  CHANGEDET_CHECK(max_rerank >= 1, "QueryOptions.max_rerank: " << max_rerank << " (at least 1)");
+  CHANGEDET_CHECK(exclusion >= 0, "QueryOptions.exclusion: " << exclusion << " (>= 0)");
+}
+
+BolcfIndex::BolcfIndex(std::shared_ptr<const Vocabulary> vocabulary) : vocab_(std::move(vocabulary)) {
+  CHANGEDET_CHECK(vocab_ && !vocab_->empty(), "BolcfIndex: a non-empty vocabulary is required");
+  postings_.resize(static_cast<std::size_t>(vocab_->size()));
+}
+
+void BolcfIndex::add(int frame, const std::vector<std::uint32_t>& codes) {
+  CHANGEDET_CHECK(!codes.empty(), "BolcfIndex::add: frame " << frame << " has no word codes");
+  CHANGEDET_CHECK(frame >= 0, "BolcfIndex::add: frame " << frame << " is negative");
+  CHANGEDET_CHECK(entry_of_.count(frame) == 0,
+                  "BolcfIndex::add: frame " << frame << " is already in the index");
+  std::vector<std::uint32_t> c(codes);
+  std::sort(c.begin(), c.end());
+  c.erase(std::unique(c.begin(), c.end()), c.end());
+  CHANGEDET_CHECK(c.back() < static_cast<std::uint32_t>(vocab_->size()),
+                  "BolcfIndex::add: word code " << c.back() << " of frame " << frame << " is not below the vocabulary size "
+                                                << vocab_->size());
+  const auto entry = static_cast<std::uint32_t>(frames_.size());
+  for (auto w : c) postings_[w].push_back(entry);
+  entry_of_[frame] = frames_.size();
+  frames_.push_back(frame);
+  codes_.push_back(std::move(c));
+}
+
+void BolcfIndex::add_descriptors(int frame, const cv::Mat& descriptors) {
+  CHANGEDET_CHECK(!descriptors.empty(), "BolcfIndex::add_descriptors: frame " << frame << " has no descriptors");
+  add(frame, vocab_->encode(descriptors));
+}
+
+double BolcfIndex::exact_distance(const cv::Mat& q, std::size_t entry, double stop_above) const {
+  const auto& codes = codes_[entry];
+  const cv::Mat& ex = vocab_->exemplars();
+  const int dim = q.cols;
+  double sum = 0;
+  for (int f = 0; f < q.rows; ++f) {
+    const float* p = q.ptr<float>(f);
+    float best = std::numeric_limits<float>::max();
+    for (auto w : codes) best = std::min(best, cv::hal::normL2Sqr_(p, ex.ptr<float>(static_cast<int>(w)), dim));
+    sum += std::sqrt(static_cast<double>(best));
+    if (sum > stop_above) return sum;
+  }
+  return sum;
+}
+
+namespace {
+bool better(const QueryResult& a, const QueryResult& b) {
+  return a.distance < b.distance || (a.distance == b.distance && a.frame < b.frame);
+}
+}  // namespace
+
+double BolcfIndex::distance(const cv::Mat& descriptors, int frame) const {
+  CHANGEDET_CHECK(descriptors.type() == CV_32F && descriptors.cols == vocab_->dimension() && descriptors.rows > 0,
+                  "BolcfIndex::distance: N x " << vocab_->dimension() << " CV_32F descriptors expected, got "
+                                               << descriptors.rows << " x " << descriptors.cols);
+  const auto it = entry_of_.find(frame);
+  CHANGEDET_CHECK(it != entry_of_.end(), "BolcfIndex::distance: frame " << frame << " is not in the index");
+  const cv::Mat q = descriptors.isContinuous() ? descriptors : descriptors.clone();
+  return exact_distance(q, it->second, std::numeric_limits<double>::infinity());
+}
+
+std::vector<QueryResult> BolcfIndex::query(const cv::Mat& descriptors, int top_r,
+                                           const std::function<bool(int frame)>& allowed) const {
+  QueryOptions o;
+  o.top_r = top_r;
+  o.allowed = allowed;
+  return query(descriptors, o);
+}
+
+std::vector<QueryResult> BolcfIndex::query(const cv::Mat& descriptors, const QueryOptions& options,
+                                           QueryStats* stats) const {
+  const auto t0 = std::chrono::steady_clock::now();
+  options.check();
+  CHANGEDET_CHECK(descriptors.type() == CV_32F && descriptors.dims == 2 && descriptors.cols == vocab_->dimension(),
+                  "BolcfIndex::query: N x " << vocab_->dimension() << " CV_32F descriptors expected, got "
+                                            << descriptors.rows << " x " << descriptors.cols << " of type "
+                                            << descriptors.type());
+  CHANGEDET_CHECK(descriptors.rows > 0, "BolcfIndex::query: no query descriptors");
+  CHANGEDET_CHECK(cv::checkRange(descriptors), "BolcfIndex::query: descriptors hold NaN or Inf");
+  const cv::Mat q = descriptors.isContinuous() ? descriptors : descriptors.clone();
+  const std::size_t n_entries = frames_.size();
+
+  // The mask is evaluated here, in the calling thread, once per frame.
+  std::vector<char> ok(n_entries, 1);
+  std::size_t searched = 0;
+  for (std::size_t e = 0; e < n_entries; ++e) {
+    const int fr = frames_[e];
+    if (options.exclude_frame >= 0 && std::abs(fr - options.exclude_frame) <= options.exclusion) ok[e] = 0;
+    else if (options.allowed && !options.allowed(fr)) ok[e] = 0;
+    searched += ok[e] ? 1 : 0;
+  }
+  QueryStats st;
+  st.exact = options.exact;
+  st.searched = searched;
+  const std::size_t r = std::min<std::size_t>(static_cast<std::size_t>(options.top_r), searched);
+  std::vector<QueryResult> out;
+
+  if (options.exact) {
+    std::vector<double> dist(n_entries, std::numeric_limits<double>::infinity());
+    cv::parallel_for_(cv::Range(0, static_cast<int>(n_entries)), [&](const cv::Range& rg) {
+      for (int e = rg.start; e < rg.end; ++e)
+        if (ok[e]) dist[e] = exact_distance(q, static_cast<std::size_t>(e), std::numeric_limits<double>::infinity());
+    });
+    std::vector<QueryResult> all;
+    all.reserve(searched);
+    for (std::size_t e = 0; e < n_entries; ++e)
+      if (ok[e]) all.push_back({frames_[e], dist[e]});
+    std::partial_sort(all.begin(), all.begin() + static_cast<std::ptrdiff_t>(r), all.end(), better);
+    all.resize(r);
+    out = std::move(all);
+    st.reranked = searched;
+  } else if (r > 0) {
+    // 1. The knn nearest words of each query feature, ascending distances.
+    const int k = std::min(options.knn_words, vocab_->size());
+    std::vector<std::uint32_t> words;
+    std::vector<float> wd;
+    vocab_->nearest_words(q, k, options.flann_checks, words, wd);
+    // 2. Lower bounds: a feature whose list holds one of the image's words contributes that
+    //    word's distance (the nearest such); otherwise at least its k-th distance.
+    double base = 0;
+    for (int f = 0; f < q.rows; ++f) base += wd[static_cast<std::size_t>(f) * k + k - 1];
+    std::vector<double> lb(n_entries, base);
+    std::vector<int> stamp(n_entries, -1);
+    for (int f = 0; f < q.rows; ++f) {
+      const std::size_t o = static_cast<std::size_t>(f) * k;
+      const float dk = wd[o + k - 1];
+      for (int j = 0; j < k; ++j) {
+        const float saving = dk - wd[o + j];
+        for (auto e : postings_[words[o + j]]) {
+          if (stamp[e] == f) continue;
+          stamp[e] = f;
+          lb[e] -= saving;
+        }
+      }
+    }
+    // 3. Exact re-ranking in bound order until the bound passes the R-th distance.
+    std::vector<std::pair<double, std::uint32_t>> cand;
+    cand.reserve(searched);
+    for (std::size_t e = 0; e < n_entries; ++e)
+      if (ok[e]) cand.emplace_back(lb[e], static_cast<std::uint32_t>(e));
+    const std::size_t limit = static_cast<std::size_t>(std::max(options.max_rerank, options.top_r));
+    const std::size_t m = std::min<std::size_t>(cand.size(), limit + 1);
+    std::partial_sort(cand.begin(), cand.begin() + static_cast<std::ptrdiff_t>(m), cand.end());
+    std::vector<QueryResult> best;  // sorted, at most r
+    for (std::size_t i = 0; i < m; ++i) {
+      const double worst = best.size() == r ? best.back().distance : std::numeric_limits<double>::infinity();
+      if (best.size() == r && cand[i].first >= worst) {
+        st.bound_stop = true;
+        break;
+      }
+      if (i == limit) break;
+      const std::uint32_t e = cand[i].second;
+      const double d = exact_distance(q, e, worst);
+      ++st.reranked;
+      const QueryResult res{frames_[e], d};
+      if (best.size() < r || better(res, best.back())) {
+        best.insert(std::upper_bound(best.begin(), best.end(), res, better), res);
+        if (best.size() > r) best.pop_back();
+      }
+    }
+    if (!st.bound_stop && m == cand.size() && st.reranked == cand.size()) st.bound_stop = true;  // all ranked
+    out = std::move(best);
+  }
+  st.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  if (stats) *stats = st;
+  return out;
+}
+
+double BolcfIndex::recall(const std::vector<QueryResult>& reference, const std::vector<QueryResult>& result) {
+  if (reference.empty()) return 1.0;
+  std::unordered_set<int> got;
+  for (const auto& x : result) got.insert(x.frame);
+  std::size_t hit = 0;
+  for (const auto& x : reference) hit += got.count(x.frame);
+  return double(hit) / reference.size();
+}
+
+double BolcfIndex::bytes_per_image() const {
+  if (frames_.empty()) return 0;
+  std::size_t bytes = 0;
+  for (const auto& c : codes_) bytes += 8 + (c.size() * Vocabulary::kCodeBits + 7) / 8;
+  return double(bytes) / frames_.size();
+}
+
+std::vector<std::uint8_t> BolcfIndex::to_bytes() const {
+  ByteWriter w;
+  w.put_u32(1);  // layout version
+  w.put_u32(Vocabulary::kCodeBits);
+  w.put_u32(static_cast<std::uint32_t>(vocab_->size()));
+  w.put_u64(frames_.size());
+  std::vector<std::uint8_t> packed;
+  for (std::size_t i = 0; i < frames_.size(); ++i) {
+    const auto& c = codes_[i];
+    w.put_i32(frames_[i]);
+    w.put_u32(static_cast<std::uint32_t>(c.size()));
+    packed.assign((c.size() * Vocabulary::kCodeBits + 7) / 8, 0);
+    std::size_t bit = 0;
+    for (auto code : c)
+      for (int b = 0; b < Vocabulary::kCodeBits; ++b, ++bit)
+        if (code >> b & 1u) packed[bit >> 3] |= static_cast<std::uint8_t>(1u << (bit & 7));
+    w.put_bytes(packed.data(), packed.size());
+  }
+  return w.take();
+}
+
+BolcfIndex BolcfIndex::from_bytes(const std::uint8_t* data, std::size_t size, const std::string& context,
+                                  std::shared_ptr<const Vocabulary> vocabulary) {
+  BolcfIndex idx(std::move(vocabulary));
+  ByteReader r(data, size, context);
+  const std::uint32_t version = r.get_u32();
+  CHANGEDET_IO_CHECK(version == 1, context << ": index layout version " << version << " (1 expected)");
+  const std::uint32_t bits = r.get_u32();
+  CHANGEDET_IO_CHECK(bits == static_cast<std::uint32_t>(Vocabulary::kCodeBits), context << ": " << bits << "-bit codes (20 expected)");
+  const std::uint32_t words = r.get_u32();
+  CHANGEDET_IO_CHECK(words == static_cast<std::uint32_t>(idx.vocab_->size()),
+                     context << ": index made for " << words << " words, the vocabulary has " << idx.vocab_->size());
+  const std::size_t n = r.get_count(8, "images");
+  std::vector<std::uint8_t> packed;
+  for (std::size_t i = 0; i < n; ++i) {
+    const int frame = r.get_i32();
+    const std::uint32_t count = r.get_u32();
+    CHANGEDET_IO_CHECK(count >= 1 && count <= r.remaining() * 8 / Vocabulary::kCodeBits,
+                       context << ": image " << i << " has a bad code count " << count);
+    packed.resize((std::size_t(count) * Vocabulary::kCodeBits + 7) / 8);
+    r.get_bytes(packed.data(), packed.size());
+    std::vector<std::uint32_t> c(count, 0);
+    std::size_t bit = 0;
+    for (auto& code : c)
+      for (int b = 0; b < Vocabulary::kCodeBits; ++b, ++bit)
+        if (packed[bit >> 3] >> (bit & 7) & 1u) code |= 1u << b;
+    try {
+      idx.add(frame, c);
+    } catch (const std::invalid_argument& e) {
+      CHANGEDET_IO_CHECK(false, context << ": image " << i << ": " << e.what());
+    }
+  }
+  r.expect_end();
+  return idx;
+}
+
+void BolcfIndex::save(MapFileWriter& map) const { map.add_section("bolcf.index", to_bytes()); }
+
+BolcfIndex BolcfIndex::load(const MapFileReader& map, std::shared_ptr<const Vocabulary> vocabulary) {
+  CHANGEDET_IO_CHECK(map.has_section("bolcf.index"), map.path() << ": no section 'bolcf.index'");
+  const auto view = map.view("bolcf.index");
+  return from_bytes(view.data, view.size, map.path() + ": section 'bolcf.index'", std::move(vocabulary));
+}
+
+}  // namespace changedet
