@@ -38,10 +38,10 @@ struct EgoMotionOptions {
   double min_distance = 10;       ///< pixels between corners
   int block_size = 3;             ///< goodFeaturesToTrack block size
   double redetect_fraction = 0.5; ///< re-detect in a cell when it holds fewer than this share of its quota
-  int lk_window = 21;             ///< Lucas-Kanade window (pixels, odd)
+  int lk_window = 15;             ///< Lucas-Kanade window (pixels, odd)
   int lk_levels = 3;              ///< pyramid levels above the full image
-  int lk_iterations = 30;         ///< iterations per level
-  double lk_epsilon = 0.01;       ///< convergence threshold per level
+  int lk_iterations = 10;         ///< iterations per level
+  double lk_epsilon = 0.03;       ///< convergence threshold per level (pixels)
   double fb_max_error = 1.0;      ///< forward-backward check: max distance (pixels)
   int border = 2;                 ///< tracks closer than this to the image edge end
   bool keep_finished_tracks = true;  ///< keep ended tracks (whole history) in tracks()

@@ -131,12 +131,10 @@ void KltTracker::detect(const cv::Mat& gray, TrackerFrameStats& st) {
   }
   if (total_want == 0) return;
 
-  cv::Mat mask(gray.size(), CV_8U, cv::Scalar(0));
-  for (int c = 0; c < cells; ++c) {
-    if (want[c] == 0) continue;
-    const cv::Rect r(cv::Point((c % opt_.grid_cols) * cw, (c / opt_.grid_cols) * ch), cv::Size(cw, ch));
-    mask(r & cv::Rect(0, 0, gray.cols, gray.rows)).setTo(255);
-  }
+  // Existing tracks (and the image border) are masked out; corners are then detected per
+  // cell that needs them, on the cell's region only (quality relative to that cell), so the
+  // cost follows the area that needs corners and thin cells get corners of their own.
+  cv::Mat mask(gray.size(), CV_8U, cv::Scalar(255));
   const int b = std::max(opt_.border, opt_.block_size);
   if (gray.cols > 2 * b && gray.rows > 2 * b) {
     mask.rowRange(0, b).setTo(0);
@@ -147,10 +145,30 @@ void KltTracker::detect(const cv::Mat& gray, TrackerFrameStats& st) {
   const int radius = std::max(1, static_cast<int>(std::lround(opt_.min_distance)));
   for (std::size_t k : active_) cv::circle(mask, tracks_[k].points.back(), radius, cv::Scalar(0), cv::FILLED);
 
+  const cv::Rect image_rect(0, 0, gray.cols, gray.rows);
+  const int margin = opt_.block_size / 2 + 1;
+  std::vector<std::vector<cv::Point2f>> found(cells);
+  cv::parallel_for_(cv::Range(0, cells), [&](const cv::Range& range) {
+    for (int c = range.start; c < range.end; ++c) {
+      if (want[c] == 0) continue;
+      const cv::Rect cell = cv::Rect(cv::Point((c % opt_.grid_cols) * cw, (c / opt_.grid_cols) * ch), cv::Size(cw, ch)) &
+                            image_rect;
+      if (cell.empty()) continue;
+      const cv::Rect roi = cv::Rect(cell.x - margin, cell.y - margin, cell.width + 2 * margin,
+                                    cell.height + 2 * margin) & image_rect;
+      cv::Mat m = mask(roi).clone();
+      // Only the cell itself may receive corners (the margin is context for the derivatives).
+      cv::Mat keep(m.size(), CV_8U, cv::Scalar(0));
+      keep(cv::Rect(cell.tl() - roi.tl(), cell.size())).setTo(255);
+      cv::bitwise_and(m, keep, m);
+      if (cv::countNonZero(m) == 0) continue;
+      std::vector<cv::Point2f> pts;
+      cv::goodFeaturesToTrack(gray(roi), pts, want[c], opt_.quality_level, opt_.min_distance, m, opt_.block_size);
+      for (auto& p : pts) found[c].push_back(p + cv::Point2f(static_cast<float>(roi.x), static_cast<float>(roi.y)));
+    }
+  });
   std::vector<cv::Point2f> corners;
-  cv::goodFeaturesToTrack(gray, corners, std::min(4 * total_want, 4 * opt_.max_corners), opt_.quality_level,
-                          opt_.min_distance, mask, opt_.block_size);
-  // Strongest first (goodFeaturesToTrack sorts by response); fill each cell's deficit.
+  for (auto& f : found) corners.insert(corners.end(), f.begin(), f.end());
   for (const auto& p : corners) {
     const int c = cell_of(p);
     if (want[c] <= 0) continue;
