@@ -57,6 +57,9 @@ class HarrisLaplace : public cv::Feature2D {
   cv::String getDefaultName() const override { return "changedet.HarrisLaplace"; }
 
   const HarrisLaplaceOptions& options() const { return options_; }
+  /// An upright keypoint at (x, y) of characteristic scale sigma, with size = 2 sigma and
+  /// the octave field packed for cv::SIFT::compute (how `detect` makes its keypoints).
+  static cv::KeyPoint keypoint(float x, float y, float sigma, float response = 0);
 
  private:
   HarrisLaplaceOptions options_;

@@ -226,22 +226,26 @@ void HarrisLaplace::detect(cv::InputArray image, std::vector<cv::KeyPoint>& keyp
 
   keypoints.clear();
   keypoints.reserve(all.size());
-  for (const Candidate& c : all) {
-    cv::KeyPoint kp(c.x, c.y, 2.0f * c.sigma, 0.0f, c.response);
-    // SIFT's packing (octave | layer << 8) so cv::SIFT::compute samples the right level:
-    // its level (octave, layer) has blur 1.6 * 2^(octave + layer / 3) pixels.
-    const double tl = std::log2(std::max(c.sigma / 1.6, 1.0));
-    int oc = static_cast<int>(std::floor(tl));
-    int layer = static_cast<int>(std::lround(3.0 * (tl - oc)));
-    if (layer >= 3) {
-      layer -= 3;
-      ++oc;
-    }
-    oc = std::min(oc, std::max(n_oct - 1, 0));
-    kp.octave = (oc & 255) | ((layer & 255) << 8);
-    kp.class_id = -1;
-    keypoints.push_back(kp);
+  for (const Candidate& c : all) keypoints.push_back(keypoint(c.x, c.y, c.sigma, c.response));
+}
+
+cv::KeyPoint HarrisLaplace::keypoint(float x, float y, float sigma, float response) {
+  CHANGEDET_CHECK(std::isfinite(x) && std::isfinite(y) && std::isfinite(sigma) && sigma > 0,
+                  "HarrisLaplace::keypoint: (" << x << ", " << y << ") sigma " << sigma << " is not usable");
+  cv::KeyPoint kp(x, y, 2.0f * sigma, 0.0f, response);
+  // SIFT's packing (octave | layer << 8): cv::SIFT::compute then samples its pyramid level
+  // (octave, layer), whose blur is 1.6 * 2^(octave + layer / 3) pixels, nearest to sigma.
+  const double tl = std::log2(std::max(sigma / 1.6, 1.0));
+  int oc = static_cast<int>(std::floor(tl));
+  int layer = static_cast<int>(std::lround(3.0 * (tl - oc)));
+  if (layer >= 3) {
+    layer -= 3;
+    ++oc;
   }
+  oc = std::min(oc, 15);
+  kp.octave = (oc & 255) | ((layer & 255) << 8);
+  kp.class_id = -1;
+  return kp;
 }
 
 void HarrisLaplace::compute(cv::InputArray image, std::vector<cv::KeyPoint>& keypoints, cv::OutputArray descriptors) {
@@ -263,6 +267,13 @@ void HarrisLaplace::detectAndCompute(cv::InputArray image, cv::InputArray mask, 
   if (keypoints.empty()) {
     descriptors.create(0, 128, CV_32F);
     return;
+  }
+  // SIFT builds its pyramid up to the highest octave asked for: keep it above 8 pixels.
+  int max_oc = 0;
+  while ((std::min(gray.cols, gray.rows) >> (max_oc + 1)) >= 8) ++max_oc;
+  for (cv::KeyPoint& k : keypoints) {
+    const int oc = static_cast<signed char>(k.octave & 255);
+    if (oc > max_oc) k.octave = (k.octave & ~255) | max_oc;
   }
   cv::Ptr<cv::SIFT> sift = cv::SIFT::create();
   cv::Mat desc;

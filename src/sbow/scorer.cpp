@@ -142,7 +142,7 @@ cv::Mat render_overlay(const cv::Mat& image, const std::vector<FeatureScore>& sc
   float clip = 1;
   if (!ls.empty()) {
     std::vector<float> sorted = ls;
-    const std::size_t q = std::min(sorted.size() - 1, static_cast<std::size_t>(options.clip_quantile * (sorted.size() - 1)));
+    const std::size_t q = std::min(sorted.size() - 1, static_cast<std::size_t>(std::lround(options.clip_quantile * (sorted.size() - 1))));
     std::nth_element(sorted.begin(), sorted.begin() + q, sorted.end());
     clip = std::max(sorted[q], 1e-6f);
   }

@@ -135,6 +135,27 @@ TEST_CASE("HarrisLaplace::compute gives one SIFT descriptor per keypoint", "[sbo
   REQUIRE(desc2.rows == 0);
 }
 
+TEST_CASE("HarrisLaplace::keypoint packs the SIFT level nearest to sigma", "[sbow]") {
+  auto oct = [](const cv::KeyPoint& k) { return std::make_pair(k.octave & 255, (k.octave >> 8) & 255); };
+  const cv::KeyPoint a = HarrisLaplace::keypoint(10, 20, 1.6f, 0.5f);
+  REQUIRE(a.size == 3.2f);
+  REQUIRE(a.pt == cv::Point2f(10, 20));
+  REQUIRE(a.response == 0.5f);
+  REQUIRE(a.angle == 0.0f);
+  REQUIRE(oct(a) == std::make_pair(0, 0));
+  REQUIRE(oct(HarrisLaplace::keypoint(0, 0, 3.2f)) == std::make_pair(1, 0));
+  REQUIRE(oct(HarrisLaplace::keypoint(0, 0, 2.54f)) == std::make_pair(0, 2));
+  REQUIRE(oct(HarrisLaplace::keypoint(0, 0, 12.0f)) == std::make_pair(3, 0));
+  REQUIRE(oct(HarrisLaplace::keypoint(0, 0, 0.7f)) == std::make_pair(0, 0));
+  REQUIRE_THROWS_WITH(HarrisLaplace::keypoint(0, 0, -1.0f), Catch::Contains("sigma"));
+  // Huge keypoints on a small image still get descriptors (octave clamped for SIFT).
+  cv::Mat img = synthetic();
+  std::vector<cv::KeyPoint> kps = {HarrisLaplace::keypoint(160, 120, 400.0f)};
+  cv::Mat d;
+  HarrisLaplace().compute(img, kps, d);
+  REQUIRE(d.rows == 1);
+}
+
 TEST_CASE("repeatability: exact on known geometry", "[sbow]") {
   std::vector<cv::KeyPoint> a = {cv::KeyPoint(50, 50, 4), cv::KeyPoint(100, 80, 8), cv::KeyPoint(150, 30, 3)};
   const cv::Size sz(200, 120);

@@ -255,7 +255,7 @@ TEST_CASE("render_overlay draws the heatmap and GT boxes, write_overlay_png writ
   REQUIRE(o.size() == img.size());
   REQUIRE(o.type() == CV_8UC3);
   // Hot (red) at the high-L feature, cool (blue) at the low one; white box edge.
-  const cv::Vec3b hot = o.at<cv::Vec3b>(46, 46), cool = o.at<cv::Vec3b>(86, 126);
+  const cv::Vec3b hot = o.at<cv::Vec3b>(40, 40), cool = o.at<cv::Vec3b>(80, 120);
   REQUIRE(hot[2] > hot[0]);
   REQUIRE(cool[0] > cool[2]);
   REQUIRE(o.at<cv::Vec3b>(60, 125) == cv::Vec3b(255, 255, 255));
