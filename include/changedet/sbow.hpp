@@ -261,7 +261,7 @@ std::vector<FeatureScore> score(const ImageFeatures& query, const std::vector<co
 struct OverlayOptions {
   double alpha = 0.55;          ///< heatmap opacity
   double footprint = 2.0;       ///< splat sigma = footprint * feature scale
-  double clip_quantile = 0.98;  ///< L at this quantile maps to full colour
+  double clip_quantile = 0.98;  ///< L at this quantile -> hot, at 1 - it -> cold
 };
 
 /// Heatmap of L (Gaussian splats, max-combined, JET colours) blended on the image, with the

@@ -139,19 +139,24 @@ cv::Mat render_overlay(const cv::Mat& image, const std::vector<FeatureScore>& sc
                     "render_overlay: a score at (" << s.x << ", " << s.y << ") is not finite");
     ls.push_back(s.likelihood);
   }
-  float clip = 1;
+  // Colour range: L at quantile (1 - clip_quantile) -> cold, at clip_quantile -> hot.
+  float lo = 0, clip = 1;
   if (!ls.empty()) {
     std::vector<float> sorted = ls;
-    const std::size_t q = std::min(sorted.size() - 1, static_cast<std::size_t>(std::lround(options.clip_quantile * (sorted.size() - 1))));
-    std::nth_element(sorted.begin(), sorted.begin() + q, sorted.end());
-    clip = std::max(sorted[q], 1e-6f);
+    std::sort(sorted.begin(), sorted.end());
+    auto at = [&](double q) {
+      return sorted[std::min(sorted.size() - 1, static_cast<std::size_t>(std::lround(q * (sorted.size() - 1))))];
+    };
+    clip = at(options.clip_quantile);
+    lo = std::min(at(1.0 - options.clip_quantile), clip);
+    if (clip - lo < 1e-6f) lo = std::min(0.0f, clip - 1e-6f);
   }
   // Heat at 1/4 resolution: each feature a Gaussian splat of its normalised L, max-combined.
   const int f = 4;
   cv::Mat heat(std::max(1, bgr.rows / f), std::max(1, bgr.cols / f), CV_32F, cv::Scalar(0));
   const double max_sigma = 0.03 * std::max(bgr.cols, bgr.rows);
   for (const FeatureScore& s : scores) {
-    const float v = std::min(s.likelihood / clip, 1.0f);
+    const float v = std::clamp((s.likelihood - lo) / (clip - lo), 0.0f, 1.0f);
     const double sg = std::clamp(options.footprint * s.scale, 2.0, max_sigma) / f;
     const int cx = static_cast<int>(s.x / f), cy = static_cast<int>(s.y / f);
     const int rad = static_cast<int>(std::ceil(2.5 * sg));
