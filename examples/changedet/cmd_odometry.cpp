@@ -133,6 +133,16 @@ int run(const Args& a) {
     summary["median_rotation_error_deg"] = median(er);
     summary["median_translation_direction_error_deg"] = median(et);
     summary["gt_anomaly"] = gt_flags.flagged();
+    // The VO flags against the flags of the GT path (same L, Tc).
+    int tp = 0, fp = 0, fn = 0;
+    for (const auto& f : frames) {
+      const bool g = gt_flags.anomaly[static_cast<std::size_t>(f.index)];
+      tp += f.anomaly && g;
+      fp += f.anomaly && !g;
+      fn += !f.anomaly && g;
+    }
+    summary["anomaly_precision"] = tp + fp > 0 ? double(tp) / (tp + fp) : 1.0;
+    summary["anomaly_recall"] = tp + fn > 0 ? double(tp) / (tp + fn) : 1.0;
   }
   Json params = Json::object();
   params["L"] = opt.curvature_window;
@@ -159,7 +169,8 @@ int run(const Args& a) {
   if (have_gt)
     std::cout << std::setprecision(3) << "  vs poses: median rotation error " << median(er)
               << " deg, median translation-direction error " << median(et) << " deg; GT anomaly frames "
-              << gt_flags.flagged() << "\n";
+              << gt_flags.flagged() << " (flags: precision " << summary.at("anomaly_precision").as_number() << ", recall "
+              << summary.at("anomaly_recall").as_number() << ")\n";
   if (a.flag("verbose")) {
     std::cout << "  index status             tracks inliers  curv_deg anomaly keyframe\n";
     for (const auto& f : frames)

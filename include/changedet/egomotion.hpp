@@ -71,6 +71,8 @@ struct EgoMotionOptions {
   double keyframe_min_survival = 0.5;  ///< TrackSurvival: new keyframe below this share
   int keyframe_min_gap = 2;        ///< TrackSurvival: frames at least between keyframes
   int keyframe_max_gap = 30;       ///< TrackSurvival: frames at most between keyframes
+  int keyframe_min_track_age = 3;  ///< TrackSurvival: only tracks seen in >= this many frames
+                                   ///< count (new corners churn and would dominate the share)
 
   /// Throws std::invalid_argument naming the first bad field.
   void check() const;
@@ -211,10 +213,11 @@ class AnomalyEgoMotionFilter {
 class KeyframeSelector {
  public:
   explicit KeyframeSelector(const EgoMotionOptions& options = {});
-  /// Next frame with the ids of the tracks seen in it; true when it becomes a keyframe.
-  /// Frames must come in order; the first frame is always a keyframe.
+  /// Next frame with the ids of the established tracks seen in it (VisualOdometry and
+  /// select() pass the tracks seen in >= keyframe_min_track_age frames); true when it becomes
+  /// a keyframe. Frames must come in order; the first frame is always a keyframe.
   bool add_frame(int frame, const std::vector<std::int64_t>& visible_track_ids);
-  /// Keyframe flags of frames [0, n) from a tracker's tracks.
+  /// Keyframe flags of frames [0, n) from a tracker's tracks (resets the selector).
   std::vector<bool> select(const std::vector<Track>& tracks, int n_frames);
   const std::vector<int>& keyframes() const { return keyframes_; }
   void reset();

@@ -87,6 +87,7 @@ CHANGEDET_PYTHON_BINDINGS(10, egomotion) {
   CD_FIELD(keyframe_min_survival);
   CD_FIELD(keyframe_min_gap);
   CD_FIELD(keyframe_max_gap);
+  CD_FIELD(keyframe_min_track_age);
 #undef CD_FIELD
   opts.def("__repr__", [](const EgoMotionOptions& o) {
     return "EgoMotionOptions(max_corners=" + std::to_string(o.max_corners) +

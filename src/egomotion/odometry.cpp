@@ -205,7 +205,12 @@ OdometryFrame VisualOdometry::process(const cv::Mat& image) {
     f.t.setZero();
     f.status = OdometryStatus::EstimationFailed;
   }
-  f.keyframe = keyframes_.add_frame(index, tracker_.active_ids());
+  std::vector<std::int64_t> established;
+  for (std::size_t k : tracker_.active()) {
+    const Track& t = tracker_.tracks()[k];
+    if (t.length() >= opt_.keyframe_min_track_age) established.push_back(t.id);
+  }
+  f.keyframe = keyframes_.add_frame(index, established);
   f.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   frames_.push_back(f);
   return f;

@@ -98,6 +98,13 @@ bool KeyframeSelector::add_frame(int frame, const std::vector<std::int64_t>& ids
     key = frame - keyframes_.back() >= opt_.keyframe_step;
   } else {
     const int gap = frame - keyframes_.back();
+    if (kf_ids_.empty() && gap < opt_.keyframe_max_gap) {
+      // The keyframe had no established tracks yet (start, after a cut): its reference set
+      // is the first later frame's established tracks.
+      kf_ids_ = ids;
+      std::sort(kf_ids_.begin(), kf_ids_.end());
+      return false;
+    }
     if (gap >= opt_.keyframe_max_gap) {
       key = true;
     } else if (gap >= opt_.keyframe_min_gap) {
@@ -129,7 +136,9 @@ std::vector<bool> KeyframeSelector::select(const std::vector<Track>& tracks, int
   CHANGEDET_CHECK(n_frames >= 0, "KeyframeSelector::select: n_frames " << n_frames);
   std::vector<std::vector<std::int64_t>> visible(n_frames);
   for (const Track& t : tracks)
-    for (int f = std::max(0, t.start_frame); f <= std::min(t.end_frame(), n_frames - 1); ++f) visible[f].push_back(t.id);
+    for (int f = std::max(0, t.start_frame + opt_.keyframe_min_track_age - 1); f <= std::min(t.end_frame(), n_frames - 1);
+         ++f)
+      visible[f].push_back(t.id);
   reset();
   std::vector<bool> out(n_frames);
   for (int f = 0; f < n_frames; ++f) out[f] = add_frame(f, visible[f]);

@@ -202,6 +202,7 @@ TEST_CASE("KeyframeSelector: every-N baseline and track survival", "[egomotion]"
   o.keyframe_min_survival = 0.5;
   o.keyframe_min_gap = 2;
   o.keyframe_max_gap = 8;
+  o.keyframe_min_track_age = 1;
   KeyframeSelector surv(o);
   // 100 tracks; each frame 10 % die and are replaced: survival from a keyframe after k frames
   // is 0.9^k... here exact: ids [k*10, k*10+100) are visible at frame k.
@@ -221,6 +222,13 @@ TEST_CASE("KeyframeSelector: every-N baseline and track survival", "[egomotion]"
   for (int f = 0; f < 20; ++f)
     if (slow.add_frame(f, ids_at(0))) keys.push_back(f);
   CHECK(keys == std::vector<int>{0, 8, 16});
+  // A keyframe without established tracks (start of a sequence, after a blank frame) takes
+  // the next frame's tracks as its reference instead of firing at once.
+  KeyframeSelector late(o);
+  CHECK(late.add_frame(0, {}));
+  CHECK_FALSE(late.add_frame(1, ids_at(1)));
+  CHECK_FALSE(late.add_frame(6, ids_at(6)));  // survival 0.5
+  CHECK(late.add_frame(7, ids_at(7)));        // survival 0.4
   // select() from tracks gives the same as add_frame on the ids the tracks cover.
   std::vector<Track> tracks;
   for (int id = 0; id < 290; ++id) {
