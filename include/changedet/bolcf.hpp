@@ -58,6 +58,10 @@ struct LocalFeatureOptions {
   int image_width = 320;  ///< images are resized to this width first (0 = keep)
   /// Patch side lengths as fractions of the (resized) image width, one 128-D block each.
   std::vector<double> patch_scales = {0.125, 0.25};
+  /// Blocks per patch scale: "rootsift" (128-D gradient histograms), "patchnorm" (64-D:
+  /// the patch averaged to 8x8, zero mean, unit length, as SeqSLAM's patch normalisation),
+  /// or "both" (192-D).
+  std::string descriptor = "rootsift";
   bool root = true;     ///< RootSIFT (L1 normalise + sqrt) after SIFT's clip at 0.2
   bool equalize = false;  ///< CLAHE on the gray image before gradients
   // --- dnn ---
@@ -98,7 +102,7 @@ class DenseRootSiftExtractor : public LocalFeatureExtractor {
  public:
   explicit DenseRootSiftExtractor(const LocalFeatureOptions& options);
   LocalFeatures extract(const cv::Mat& image) const override;
-  int dimension() const override { return 128 * static_cast<int>(options_.patch_scales.size()); }
+  int dimension() const override;
   const LocalFeatureOptions& options() const override { return options_; }
 
  private:
@@ -220,7 +224,7 @@ struct QueryOptions {
   // fast search
   int knn_words = 32;        ///< nearest words looked up per query feature
   int flann_checks = 128;    ///< FLANN leaves checked per nearest-word search
-  int max_rerank = 200;      ///< exact re-rankings at most (bound order)
+  int max_rerank = 50;       ///< exact re-rankings at most (in bound order; at least top_r)
   // exclusion: frames f with |f - exclude_frame| <= exclusion are left out (SPEC: 400)
   int exclude_frame = -1;    ///< < 0: no exclusion
   int exclusion = 0;
@@ -316,6 +320,7 @@ struct BolcfBuildStats {
   VocabularyStats vocabulary;
   double bytes_per_image = 0;
   double extract_ms = 0;         ///< total extraction time
+  std::string note;              ///< what was decided (trained on the map, features of the vocabulary file)
 };
 
 class BolcfLocalizer {
@@ -346,5 +351,19 @@ class BolcfLocalizer {
   std::unique_ptr<LocalFeatureExtractor> extractor_;
   BolcfIndex index_;
 };
+
+/// A vocabulary file (`changedet vocab train`): sections bolcf.vocabulary and
+/// bolcf.extractor (the features it was trained on).
+void save_vocabulary_file(const std::string& path, const Vocabulary& vocabulary, const LocalFeatureOptions& features);
+/// Loads a vocabulary file; `features` (optional) receives its extractor options.
+Vocabulary load_vocabulary_file(const std::string& path, LocalFeatureOptions* features = nullptr);
+
+/// The localization part of `changedet map build`: builds a BolcfLocalizer over `seq`
+/// and adds its sections (bolcf.extractor, bolcf.vocabulary, bolcf.index) to `map`.
+/// With a vocabulary file, its extractor options replace options.features (the words only
+/// make sense for those features); without one, a vocabulary is trained on the sequence's
+/// own frames. stats.note says which happened.
+BolcfBuildStats build_bolcf_map(const Sequence& seq, const BolcfOptions& options, const std::string& vocabulary_file,
+                                MapFileWriter& map);
 
 }  // namespace changedet

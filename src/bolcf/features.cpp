@@ -27,6 +27,8 @@ void LocalFeatureOptions::check() const {
                     "LocalFeatureOptions.image_width: " << image_width << " (0 or 16..8192)");
     CHANGEDET_CHECK(!patch_scales.empty() && patch_scales.size() <= 8,
                     "LocalFeatureOptions.patch_scales: " << patch_scales.size() << " scales (1..8 expected)");
+    CHANGEDET_CHECK(descriptor == "rootsift" || descriptor == "patchnorm" || descriptor == "both",
+                    "LocalFeatureOptions.descriptor: '" << descriptor << "' is not one of rootsift, patchnorm, both");
     for (double s : patch_scales)
       CHANGEDET_CHECK(std::isfinite(s) && s > 0 && s <= 1,
                       "LocalFeatureOptions.patch_scales: " << s << " is not a fraction of the width in (0, 1]");
@@ -47,6 +49,7 @@ Json LocalFeatureOptions::to_json() const {
   j["grid_rows"] = grid_rows;
   j["image_width"] = image_width;
   j["patch_scales"] = patch_scales;
+  j["descriptor"] = descriptor;
   j["root"] = root;
   j["equalize"] = equalize;
   j["model"] = model;
@@ -74,6 +77,7 @@ LocalFeatureOptions LocalFeatureOptions::from_json(const Json& j) {
       o.patch_scales.clear();
       for (const auto& s : v.as_array()) o.patch_scales.push_back(s.as_number());
     } else if (key == "root") o.root = v.as_bool();
+    else if (key == "descriptor") o.descriptor = v.as_string();
     else if (key == "equalize") o.equalize = v.as_bool();
     else if (key == "model") o.model = v.as_string();
     else if (key == "config") o.config = v.as_string();
@@ -199,7 +203,46 @@ void sift_block(const cv::Mat& mag, const cv::Mat& ori, float cx, float cy, floa
   }
 }
 
+// The patch of side `patch` centred at (cx, cy) averaged to 8x8 cells (integral image),
+// zero mean, unit length: insensitive to the patch's brightness and contrast.
+void patchnorm_block(const cv::Mat& integral, float cx, float cy, float patch, float* out) {
+  constexpr int kCells = 8;
+  const int w = integral.cols - 1, h = integral.rows - 1;
+  const float cell = patch / kCells;
+  double mean = 0;
+  for (int j = 0; j < kCells; ++j)
+    for (int i = 0; i < kCells; ++i) {
+      int x0 = static_cast<int>(std::lround(cx - patch / 2 + i * cell));
+      int y0 = static_cast<int>(std::lround(cy - patch / 2 + j * cell));
+      int x1 = static_cast<int>(std::lround(cx - patch / 2 + (i + 1) * cell));
+      int y1 = static_cast<int>(std::lround(cy - patch / 2 + (j + 1) * cell));
+      x0 = std::clamp(x0, 0, w - 1), y0 = std::clamp(y0, 0, h - 1);
+      x1 = std::clamp(std::max(x1, x0 + 1), 1, w), y1 = std::clamp(std::max(y1, y0 + 1), 1, h);
+      const double sum = integral.at<double>(y1, x1) - integral.at<double>(y0, x1) - integral.at<double>(y1, x0) +
+                         integral.at<double>(y0, x0);
+      const double v = sum / std::max(1, (x1 - x0) * (y1 - y0));
+      out[j * kCells + i] = static_cast<float>(v);
+      mean += v;
+    }
+  mean /= kCells * kCells;
+  double norm = 0;
+  for (int i = 0; i < kCells * kCells; ++i) {
+    out[i] = static_cast<float>(out[i] - mean);
+    norm += double(out[i]) * out[i];
+  }
+  const float inv = norm > 1e-12 ? static_cast<float>(1.0 / std::sqrt(norm)) : 0.f;
+  for (int i = 0; i < kCells * kCells; ++i) out[i] *= inv;
+}
+
+int block_dim(const std::string& descriptor) {
+  return descriptor == "rootsift" ? 128 : descriptor == "patchnorm" ? 64 : 192;
+}
+
 }  // namespace
+
+int DenseRootSiftExtractor::dimension() const {
+  return block_dim(options_.descriptor) * static_cast<int>(options_.patch_scales.size());
+}
 
 DenseRootSiftExtractor::DenseRootSiftExtractor(const LocalFeatureOptions& options) : options_(options) {
   options_.check();
@@ -229,7 +272,11 @@ LocalFeatures DenseRootSiftExtractor::extract(const cv::Mat& image) const {
   const int blocks = static_cast<int>(options_.patch_scales.size());
   LocalFeatures out;
   out.image_size = image.size();
-  out.descriptors.create(n, 128 * blocks, CV_32F);
+  const int bd = block_dim(options_.descriptor);
+  const bool sift = options_.descriptor != "patchnorm", pnorm = options_.descriptor != "rootsift";
+  out.descriptors.create(n, bd * blocks, CV_32F);
+  cv::Mat integral;
+  if (pnorm) cv::integral(gf, integral, CV_64F);
   out.positions.resize(n);
   const float sx = float(image.cols) / gf.cols, sy = float(image.rows) / gf.rows;
   for (int b = 0; b < blocks; ++b) {
@@ -237,15 +284,19 @@ LocalFeatures DenseRootSiftExtractor::extract(const cv::Mat& image) const {
     // Smooth in proportion to the cell size (as dense SIFT does), then gradients.
     const double sigma = std::max(0.5, patch / 4.0 / 6.0);
     cv::Mat sm, gx, gy, mag, ori;
+    if (sift) {
     cv::GaussianBlur(gf, sm, cv::Size(), sigma, sigma, cv::BORDER_REPLICATE);
     cv::Sobel(sm, gx, CV_32F, 1, 0, 1);
     cv::Sobel(sm, gy, CV_32F, 0, 1, 1);
     cv::cartToPolar(gx, gy, mag, ori, true);
+    }
     cv::parallel_for_(cv::Range(0, n), [&](const cv::Range& r) {
       for (int i = r.start; i < r.end; ++i) {
         const int gxi = i % cols, gyi = i / cols;
         const float cx = (gxi + 0.5f) * gf.cols / cols, cy = (gyi + 0.5f) * gf.rows / rows;
-        sift_block(mag, ori, cx, cy, patch, options_.root, out.descriptors.ptr<float>(i) + 128 * b);
+        float* d = out.descriptors.ptr<float>(i) + bd * b;
+        if (sift) sift_block(mag, ori, cx, cy, patch, options_.root, d);
+        if (pnorm) patchnorm_block(integral, cx, cy, patch, d + (sift ? 128 : 0));
       }
     });
   }

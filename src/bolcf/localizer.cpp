@@ -202,4 +202,53 @@ BolcfLocalizer BolcfLocalizer::load(const MapFileReader& map) {
   return loc;
 }
 
+void save_vocabulary_file(const std::string& path, const Vocabulary& vocabulary, const LocalFeatureOptions& features) {
+  MapFileWriter w;
+  const std::string text = features.to_json().dump();
+  w.add_section("bolcf.extractor", std::vector<std::uint8_t>(text.begin(), text.end()));
+  vocabulary.save(w);
+  w.write(path);
+}
+
+Vocabulary load_vocabulary_file(const std::string& path, LocalFeatureOptions* features) {
+  MapFileReader r(path);
+  Vocabulary v = Vocabulary::load(r);
+  if (features) {
+    CHANGEDET_IO_CHECK(r.has_section("bolcf.extractor"), path << ": no section 'bolcf.extractor'");
+    const auto view = r.view("bolcf.extractor");
+    const std::string ctx = path + ": section 'bolcf.extractor'";
+    try {
+      *features =
+          LocalFeatureOptions::from_json(Json::parse(std::string(reinterpret_cast<const char*>(view.data), view.size), ctx));
+    } catch (const std::invalid_argument& e) {
+      CHANGEDET_IO_CHECK(false, ctx << ": " << e.what());
+    }
+  }
+  return v;
+}
+
+BolcfBuildStats build_bolcf_map(const Sequence& seq, const BolcfOptions& options, const std::string& vocabulary_file,
+                                MapFileWriter& map) {
+  BolcfOptions opts = options;
+  std::shared_ptr<const Vocabulary> vocab;
+  std::string note;
+  if (!vocabulary_file.empty()) {
+    LocalFeatureOptions f;
+    vocab = std::make_shared<const Vocabulary>(load_vocabulary_file(vocabulary_file, &f));
+    if (f.to_json().dump() != opts.features.to_json().dump())
+      note = "features of the vocabulary file " + vocabulary_file + " are used: " + f.to_json().dump();
+    else
+      note = "vocabulary from " + vocabulary_file;
+    opts.features = f;
+  }
+  BolcfBuildStats st;
+  const BolcfLocalizer loc = BolcfLocalizer::build(seq, opts, vocab, &st);
+  if (st.trained_on_map)
+    note = "no --vocabulary given: the vocabulary (" + std::to_string(st.words) + " words) was trained on the map's own " +
+           std::to_string(st.frames) + " frames";
+  st.note = note;
+  loc.save(map);
+  return st;
+}
+
 }  // namespace changedet
