@@ -69,6 +69,31 @@ const std::vector<float>& gauss_table() {
   return t;
 }
 
+/// Anisotropic filtering: up to kMaxAniso trilinear probes along the major axis of the
+/// pixel's footprint, each at the level of detail of footprint / probes.
+constexpr int kMaxAniso = 4;
+inline void sample_aniso(const Texture& tex, float s, float t, double lx, double ly, double Sx, double Tx, double Sy,
+                         double Ty, float out[4]) {
+  const double major = std::max(lx, ly), minor = std::max(std::min(lx, ly), 1e-9);
+  int n = 1;
+  if (major > 1.0) n = std::min(kMaxAniso, static_cast<int>(std::ceil(major / minor)));
+  if (n <= 1) {
+    sample_trilinear(tex, s, t, static_cast<float>(major), out);
+    return;
+  }
+  const double as = lx >= ly ? Sx : Sy, at = lx >= ly ? Tx : Ty;
+  const float rho = static_cast<float>(major / n);
+  out[0] = out[1] = out[2] = out[3] = 0;
+  for (int i = 0; i < n; ++i) {
+    const double off = (i + 0.5) / n - 0.5;
+    float c[4];
+    sample_trilinear(tex, static_cast<float>(s + off * as), static_cast<float>(t + off * at), rho, c);
+    for (int k = 0; k < 4; ++k) out[k] += c[k];
+  }
+  const float inv = 1.f / n;
+  for (int k = 0; k < 4; ++k) out[k] *= inv;
+}
+
 }  // namespace
 
 RenderedFrame render(const RenderInput& in) {
@@ -245,11 +270,12 @@ RenderedFrame render(const RenderInput& in) {
             const double dvdx = (p.Av * den - vn * p.Ad) * inv2, dvdy = (p.Bv * den - vn * p.Bd) * inv2;
             const float s = static_cast<float>(q.s0 + u * q.su + v * q.sv);
             const float t = static_cast<float>(q.t0 + u * q.tu + v * q.tv);
-            const double dsx = (q.su * dudx + q.sv * dvdx) * tw, dtx = (q.tu * dudx + q.tv * dvdx) * th;
-            const double dsy = (q.su * dudy + q.sv * dvdy) * tw, dty = (q.tu * dudy + q.tv * dvdy) * th;
-            const float rho = static_cast<float>(std::sqrt(std::max(dsx * dsx + dtx * dtx, dsy * dsy + dty * dty)));
+            // texture-space footprint of the pixel (repeats per pixel along x and y)
+            const double Sx = q.su * dudx + q.sv * dvdx, Tx = q.tu * dudx + q.tv * dvdx;
+            const double Sy = q.su * dudy + q.sv * dvdy, Ty = q.tu * dudy + q.tv * dvdy;
+            const double lx = std::hypot(Sx * tw, Tx * th), ly = std::hypot(Sy * tw, Ty * th);
             float c[4];
-            sample_trilinear(tex, s, t, rho, c);
+            sample_aniso(tex, s, t, lx, ly, Sx, Tx, Sy, Ty, c);
             if (tex.alpha_test && c[3] < 128.f) continue;
             float f = p.shade;
             if (q.du > 0 && q.detail_strength > 0) {

@@ -45,8 +45,8 @@ Eigen::Matrix3d rot_z(double a) {
 std::vector<Lighting> default_lighting() {
   std::vector<Lighting> l(4);
   l[0] = Lighting{};  // clear day
-  l[1].gain = 0.82;   // overcast, flatter and darker, sun from the other side
-  l[1].gamma = 1.15;
+  l[1].gain = 0.72;   // overcast, flatter and darker, sun from the other side
+  l[1].gamma = 1.1;
   l[1].sun_azimuth_deg = 210;
   l[1].sun_elevation_deg = 25;
   l[1].ambient = 0.8;

@@ -235,20 +235,31 @@ void fill_material(cv::Mat& img, int material, const cv::Scalar& base, double pp
       modulate(img, white(H, W, rng), 0.05);
       break;
     }
-    case 2: {  // concrete panels 1.5 x 1.0 m with joints and form-tie holes
-      const double pw = 1.5 * ppm, ph = 1.0 * ppm;
-      for (double y = 0; y < H; y += ph)
-        for (double x = 0; x < W; x += pw) {
-          const cv::Scalar c = jitter(rng, shade(base, rng.uniform(0.9, 1.1)), 6);
-          cv::rectangle(img, cv::Point(static_cast<int>(x), static_cast<int>(y)),
-                        cv::Point(static_cast<int>(x + pw) - 1, static_cast<int>(y + ph) - 1), c, cv::FILLED);
-          cv::rectangle(img, cv::Point(static_cast<int>(x), static_cast<int>(y)),
-                        cv::Point(static_cast<int>(x + pw) - 1, static_cast<int>(y + ph) - 1), shade(base, 0.55), 1);
-          for (int k = 0; k < 4; ++k)
-            cv::circle(img, cv::Point(static_cast<int>(x + pw * (0.2 + 0.6 * (k % 2))), static_cast<int>(y + ph * (0.25 + 0.5 * (k / 2)))),
-                       std::max(1, static_cast<int>(0.02 * ppm)), shade(base, 0.5), cv::FILLED);
+    case 2: {  // concrete panels of varying width per column, random form-tie holes, per-panel stains
+      double x = -rng.uniform(0, 0.8 * ppm);
+      while (x < W) {
+        const double pw = rng.uniform(1.1, 2.2) * ppm;
+        double y = -rng.uniform(0, 0.5 * ppm);
+        while (y < H) {
+          const double ph = rng.uniform(0.8, 1.4) * ppm;
+          const cv::Scalar c = jitter(rng, shade(base, rng.uniform(0.85, 1.15)), 8);
+          const cv::Rect r(static_cast<int>(x), static_cast<int>(y), static_cast<int>(pw), static_cast<int>(ph));
+          cv::rectangle(img, r, c, cv::FILLED);
+          cv::rectangle(img, r, shade(base, rng.uniform(0.45, 0.65)), 1);
+          const int holes = rng.integer(0, 5);
+          for (int k = 0; k < holes; ++k)
+            cv::circle(img, cv::Point(static_cast<int>(x + pw * rng.uniform(0.1, 0.9)), static_cast<int>(y + ph * rng.uniform(0.1, 0.9))),
+                       std::max(1, static_cast<int>(rng.uniform(0.01, 0.03) * ppm)), shade(base, 0.5), cv::FILLED);
+          if (rng.chance(0.3)) {  // a rust or water stain running down from a joint
+            const int sx = static_cast<int>(x + pw * rng.uniform(0.1, 0.9));
+            cv::line(img, cv::Point(sx, static_cast<int>(y)), cv::Point(sx + rng.integer(-2, 2), static_cast<int>(y + ph * rng.uniform(0.3, 1.0))),
+                     shade(c, rng.uniform(0.6, 0.85)), std::max(1, static_cast<int>(0.03 * ppm)), cv::LINE_AA);
+          }
+          y += ph;
         }
-      modulate(img, fbm(H, W, 2.0 * ppm, rng), 0.1);
+        x += pw;
+      }
+      modulate(img, fbm(H, W, 2.0 * ppm, rng), 0.14);
       modulate(img, white(H, W, rng), 0.07);
       break;
     }
@@ -479,6 +490,18 @@ cv::Mat TextureFactory::facade(int style, double wm, double hm, double ppm, std:
   }
   cv::Mat stains = fbm(H, W, 4.0 * ppm, rng);
   modulate(img, stains, 0.12);
+  // unique grime: dark drip streaks from sills and the roof line, light blotches
+  const int streaks = static_cast<int>(wm * hm / 6);
+  for (int k = 0; k < streaks; ++k) {
+    const int x = rng.integer(0, W - 1), y = rng.integer(0, H - 1);
+    const int len = px(rng.uniform(0.3, 2.5), ppm);
+    cv::Mat roi = img(cv::Rect(x, y, std::min(std::max(1, px(rng.uniform(0.03, 0.12), ppm)), W - x), std::min(len, H - y)));
+    roi *= rng.uniform(0.75, 0.92);
+  }
+  for (int k = 0; k < streaks / 2; ++k) {
+    const cv::Point c(rng.integer(0, W - 1), rng.integer(0, H - 1));
+    cv::circle(img, c, px(rng.uniform(0.05, 0.25), ppm), shade(st.base, rng.uniform(0.7, 1.3)), cv::FILLED, cv::LINE_AA);
+  }
   if (rng.chance(0.3)) poster(img, cv::Rect(px(rng.uniform(0.2, std::max(0.3, wm - 1.2)), ppm), px(hm - 2.0, ppm), px(0.8, ppm), px(1.1, ppm)), rng);
   return img;
 }
@@ -486,16 +509,27 @@ cv::Mat TextureFactory::facade(int style, double wm, double hm, double ppm, std:
 cv::Mat TextureFactory::side_wall(int style, double ppm, std::uint64_t key) const {
   Rng rng(hash_combine(seed, key * 31 + 7));
   FacadeStyle st = kStyles[((style % kNumStyles) + kNumStyles) % kNumStyles];
-  const double wm = 8, hm = 9;
+  const double wm = 16, hm = 12;
   const int W = px(wm, ppm), H = px(hm, ppm);
   cv::Mat img(H, W, CV_8UC3);
   fill_material(img, st.material == 4 ? 2 : st.material, shade(st.base, 0.92), ppm, rng);
-  // a few small windows, staggered
-  for (int f = 0; f < 3; ++f)
-    for (int c = 0; c < 2; ++c)
-      if (rng.chance(0.5))
-        draw_window(img, cv::Rect(px(1.5 + c * 4.0 + rng.uniform(-0.5, 0.5), ppm), px(0.8 + f * 3.0, ppm), px(0.8, ppm), px(1.1, ppm)), st, rng, ppm);
-  modulate(img, fbm(H, W, 3.0 * ppm, rng), 0.1);
+  // a few small windows at irregular places, pipes, posters, grime
+  for (int f = 0; f < 4; ++f)
+    for (int c = 0; c < 4; ++c)
+      if (rng.chance(0.35))
+        draw_window(img, cv::Rect(px(1.0 + c * 3.8 + rng.uniform(-0.8, 0.8), ppm), px(0.6 + f * 3.0 + rng.uniform(-0.3, 0.3), ppm), px(rng.uniform(0.6, 1.2), ppm),
+                                  px(rng.uniform(0.8, 1.4), ppm)), st, rng, ppm);
+  for (int k = 0; k < 2; ++k) {
+    const int x = px(rng.uniform(0, wm), ppm);
+    cv::line(img, cv::Point(x, 0), cv::Point(x, H), jitter(rng, cv::Scalar(80, 85, 90), 15), std::max(1, px(0.08, ppm)));
+  }
+  if (rng.chance(0.5)) graffiti(img, cv::Rect(px(rng.uniform(0, wm - 4), ppm), H - px(2.0, ppm), px(4.0, ppm), px(1.8, ppm)), rng, ppm);
+  modulate(img, fbm(H, W, 3.0 * ppm, rng), 0.14);
+  for (int k = 0; k < 40; ++k) {
+    const int x = rng.integer(0, W - 1), y = rng.integer(0, H - 1);
+    cv::Mat roi = img(cv::Rect(x, y, std::min(std::max(1, px(rng.uniform(0.05, 0.2), ppm)), W - x), std::min(px(rng.uniform(0.4, 3.0), ppm), H - y)));
+    roi *= rng.uniform(0.75, 0.92);
+  }
   return img;
 }
 
@@ -552,8 +586,9 @@ cv::Mat TextureFactory::road(double wm, double lm, double ppm, std::uint64_t key
   for (double sgn : {-1.0, 1.0}) {
     const int x = px(wm / 2 + sgn * (lane_half + 1.75) - 0.06, ppm);
     cv::rectangle(img, cv::Rect(x, 0, lw, H) & cv::Rect(0, 0, W, H), paint, cv::FILLED);
-    // parking bay separators every 6 m
-    for (double y = 0; y < lm; y += 6.0) {
+    // parking bay separators at irregular spacing (some worn away)
+    for (double y = rng.uniform(0, 3); y < lm; y += rng.uniform(5.2, 7.5)) {
+      if (rng.chance(0.2)) continue;
       const int x0 = px(wm / 2 + sgn * (lane_half + 1.75), ppm), x1 = px(wm / 2 + sgn * parking_half, ppm);
       cv::rectangle(img, cv::Rect(std::min(x0, x1), px(y, ppm), std::abs(x1 - x0), lw) & cv::Rect(0, 0, W, H), paint, cv::FILLED);
     }
@@ -571,21 +606,38 @@ cv::Mat TextureFactory::sidewalk(double wm, double lm, double ppm, std::uint64_t
   const int W = px(wm, ppm), H = px(lm, ppm);
   const cv::Scalar base = jitter(rng, cv::Scalar(150, 155, 160), 15);
   cv::Mat img(H, W, CV_8UC3, base);
-  const double tile = rng.uniform(0.3, 0.5);
-  for (double y = 0; y < lm; y += tile)
-    for (double x = 0; x < wm; x += tile) {
-      const cv::Rect r(px(x, ppm), px(y, ppm), px(tile, ppm) - 1, px(tile, ppm) - 1);
-      cv::rectangle(img, r & cv::Rect(0, 0, W, H), jitter(rng, shade(base, rng.uniform(0.88, 1.08)), 5), cv::FILLED);
+  // irregular paving: rows of random depth, slabs of random width, strong per-slab
+  // variation, some cracked or replaced slabs (avoids a periodic pattern that trackers lock onto)
+  double y = 0;
+  while (y < lm) {
+    const double rh = rng.uniform(0.3, 0.7);
+    double x = -rng.uniform(0, 0.5);
+    while (x < wm) {
+      const double sw = rng.uniform(0.3, 0.9);
+      const cv::Rect r(px(x, ppm), px(y, ppm), std::max(1, px(sw, ppm) - 1), std::max(1, px(rh, ppm) - 1));
+      const bool replaced = rng.chance(0.08);
+      const cv::Scalar c = replaced ? jitter(rng, cv::Scalar(110, 115, 120), 10) : jitter(rng, shade(base, rng.uniform(0.8, 1.12)), 8);
+      cv::rectangle(img, r & cv::Rect(0, 0, W, H), c, cv::FILLED);
+      if (rng.chance(0.12)) {
+        const cv::Point p0(r.x + rng.integer(0, std::max(0, r.width - 1)), r.y);
+        const cv::Point p1(r.x + rng.integer(0, std::max(0, r.width - 1)), r.y + r.height);
+        cv::line(img, p0, (p0 + p1) / 2 + cv::Point(rng.integer(-3, 3), 0), shade(c, 0.5), 1, cv::LINE_AA);
+        cv::line(img, (p0 + p1) / 2 + cv::Point(rng.integer(-3, 3), 0), p1, shade(c, 0.5), 1, cv::LINE_AA);
+      }
+      x += sw;
     }
-  // kerb stones along the road side (x = 0)
+    y += rh;
+  }
+  // kerb stones along the road side (x = 0), of random length
   cv::rectangle(img, cv::Rect(0, 0, px(0.25, ppm), H), cv::Scalar(185, 188, 190), cv::FILLED);
-  for (double y = 0; y < lm; y += 1.0) cv::line(img, cv::Point(0, px(y, ppm)), cv::Point(px(0.25, ppm), px(y, ppm)), cv::Scalar(110, 110, 110), 1);
-  modulate(img, fbm(H, W, 2.0 * ppm, rng), 0.12);
+  for (double yy = 0; yy < lm; yy += rng.uniform(0.6, 1.4))
+    cv::line(img, cv::Point(0, px(yy, ppm)), cv::Point(px(0.25, ppm), px(yy, ppm)), cv::Scalar(110, 110, 110), 1);
+  modulate(img, fbm(H, W, 2.0 * ppm, rng), 0.16);
   modulate(img, white(H, W, rng), 0.06);
-  // gum and stains
-  for (int k = 0; k < static_cast<int>(lm * wm / 3); ++k)
-    cv::circle(img, cv::Point(rng.integer(0, W - 1), rng.integer(0, H - 1)), std::max(1, px(rng.uniform(0.02, 0.06), ppm)),
-               shade(base, rng.uniform(0.5, 0.8)), cv::FILLED);
+  // gum, leaves and stains
+  for (int k = 0; k < static_cast<int>(lm * wm / 2); ++k)
+    cv::circle(img, cv::Point(rng.integer(0, W - 1), rng.integer(0, H - 1)), std::max(1, px(rng.uniform(0.02, 0.08), ppm)),
+               rng.chance(0.3) ? jitter(rng, cv::Scalar(40, 90, 130), 20) : shade(base, rng.uniform(0.45, 0.8)), cv::FILLED);
   return img;
 }
 

@@ -554,9 +554,10 @@ World World::Generate(const Options& o) {
               push(q, SurfaceKind::Facade, bi);
             } else {
               q.texture = side_tex[tinfo.style];
-              q.su = static_cast<float>(len / 8.0);
-              q.tv = static_cast<float>(tinfo.h / 9.0);
-              q.t0 = static_cast<float>(1.0 - tinfo.h / 9.0);
+              q.s0 = static_cast<float>(rng.uniform(0, 1));  // random offset: neighbours differ
+              q.su = static_cast<float>(len / 16.0);
+              q.tv = static_cast<float>(tinfo.h / 12.0);
+              q.t0 = static_cast<float>(1.0 - tinfo.h / 12.0);
               q.du = static_cast<float>(len / 1.2);
               q.dv = static_cast<float>(tinfo.h / 1.2);
               push(q, SurfaceKind::BuildingSide, bi);
