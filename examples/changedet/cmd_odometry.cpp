@@ -45,6 +45,7 @@ EgoMotionOptions options_from(const Args& a) {
     throw UsageError("--keyframes: expected 'every' or 'survival', got '" + mode + "'");
   }
   o.keyframe_min_survival = a.get_double("min-survival");
+  o.keyframe_max_rotation_deg = a.get_double("max-rotation");
   o.max_corners = a.get_int("max-corners");
   o.metric_from_poses = !a.flag("unit-scale");
   o.speed = a.get_double("speed");
@@ -193,7 +194,9 @@ const Register reg({"odometry",
                      {"threshold", "DEG", "curvature threshold Tc for anomaly ego-motion", "5", false},
                      {"keyframes", "MODE", "'every' (every N frames) or 'survival' (track survival)", "every", false},
                      {"keyframe-step", "N", "frames between keyframes (every)", "10", false},
-                     {"min-survival", "S", "share of tracks surviving since the last keyframe (survival)", "0.5",
+                     {"min-survival", "S", "share of tracks surviving since the last keyframe (survival)", "0.3",
+                      false},
+                     {"max-rotation", "DEG", "rotation since the last keyframe that forces one (survival; 0 = off)", "10",
                       false},
                      {"max-corners", "N", "KLT corners kept alive", "1000", false},
                      {"speed", "M/S", "metric steps from a constant speed when there are no poses", "0", false},

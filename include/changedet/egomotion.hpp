@@ -24,7 +24,8 @@ namespace changedet {
 enum class KeyframeMode {
   EveryN,        ///< the paper's baseline: frames 0, N, 2N, ...
   TrackSurvival  ///< a new keyframe when the share of the last keyframe's tracks still alive
-                 ///< falls below `keyframe_min_survival` (bounded by min/max gaps)
+                 ///< falls below `keyframe_min_survival`, or when the camera turned by more
+                 ///< than `keyframe_max_rotation_deg` since it (bounded by min/max gaps)
 };
 
 /// Every parameter of the component; defaults are SPEC.md's (L, Tc, keyframe step) or, for
@@ -68,7 +69,9 @@ struct EgoMotionOptions {
   // --- keyframes
   KeyframeMode keyframe_mode = KeyframeMode::EveryN;
   int keyframe_step = 10;          ///< N for EveryN
-  double keyframe_min_survival = 0.5;  ///< TrackSurvival: new keyframe below this share
+  double keyframe_min_survival = 0.3;  ///< TrackSurvival: new keyframe below this share
+  double keyframe_max_rotation_deg = 10;  ///< TrackSurvival: new keyframe after this much
+                                          ///< rotation since the last one (0 = off)
   int keyframe_min_gap = 2;        ///< TrackSurvival: frames at least between keyframes
   int keyframe_max_gap = 30;       ///< TrackSurvival: frames at most between keyframes
   int keyframe_min_track_age = 3;  ///< TrackSurvival: only tracks seen in >= this many frames
@@ -216,9 +219,14 @@ class KeyframeSelector {
   /// Next frame with the ids of the established tracks seen in it (VisualOdometry and
   /// select() pass the tracks seen in >= keyframe_min_track_age frames); true when it becomes
   /// a keyframe. Frames must come in order; the first frame is always a keyframe.
-  bool add_frame(int frame, const std::vector<std::int64_t>& visible_track_ids);
-  /// Keyframe flags of frames [0, n) from a tracker's tracks (resets the selector).
-  std::vector<bool> select(const std::vector<Track>& tracks, int n_frames);
+  /// `relative_rotation`: the frame's rotation relative to the previous frame (OdometryFrame::R),
+  /// accumulated since the last keyframe for the rotation trigger.
+  bool add_frame(int frame, const std::vector<std::int64_t>& visible_track_ids,
+                 const Eigen::Matrix3d& relative_rotation = Eigen::Matrix3d::Identity());
+  /// Keyframe flags of frames [0, n) from a tracker's tracks (resets the selector); with
+  /// `frames` (the VO results of those frames) the rotation trigger is used too.
+  std::vector<bool> select(const std::vector<Track>& tracks, int n_frames,
+                           const std::vector<OdometryFrame>& frames = {});
   const std::vector<int>& keyframes() const { return keyframes_; }
   void reset();
 
@@ -226,6 +234,7 @@ class KeyframeSelector {
   EgoMotionOptions opt_;
   std::vector<int> keyframes_;
   std::vector<std::int64_t> kf_ids_;  // sorted
+  Eigen::Matrix3d rotation_ = Eigen::Matrix3d::Identity();  // since the last keyframe
   int last_frame_ = -1;
 };
 

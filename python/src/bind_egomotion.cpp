@@ -87,6 +87,7 @@ CHANGEDET_PYTHON_BINDINGS(10, egomotion) {
   CD_FIELD(keyframe_min_survival);
   CD_FIELD(keyframe_min_gap);
   CD_FIELD(keyframe_max_gap);
+  CD_FIELD(keyframe_max_rotation_deg);
   CD_FIELD(keyframe_min_track_age);
 #undef CD_FIELD
   opts.def("__repr__", [](const EgoMotionOptions& o) {
@@ -234,8 +235,10 @@ CHANGEDET_PYTHON_BINDINGS(10, egomotion) {
 
   py::class_<KeyframeSelector>(m, "KeyframeSelector", "Every-N or track-survival keyframes, online.")
       .def(py::init<const EgoMotionOptions&>(), py::arg("options") = EgoMotionOptions())
-      .def("add_frame", &KeyframeSelector::add_frame, py::arg("frame"), py::arg("visible_track_ids"))
-      .def("select", &KeyframeSelector::select, py::arg("tracks"), py::arg("n_frames"))
+      .def("add_frame", &KeyframeSelector::add_frame, py::arg("frame"), py::arg("visible_track_ids"),
+           py::arg("relative_rotation") = Eigen::Matrix3d::Identity())
+      .def("select", &KeyframeSelector::select, py::arg("tracks"), py::arg("n_frames"),
+           py::arg("frames") = std::vector<OdometryFrame>())
       .def_property_readonly("keyframes", &KeyframeSelector::keyframes)
       .def("reset", &KeyframeSelector::reset);
 

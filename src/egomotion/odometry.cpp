@@ -210,7 +210,7 @@ OdometryFrame VisualOdometry::process(const cv::Mat& image) {
     const Track& t = tracker_.tracks()[k];
     if (t.length() >= opt_.keyframe_min_track_age) established.push_back(t.id);
   }
-  f.keyframe = keyframes_.add_frame(index, established);
+  f.keyframe = keyframes_.add_frame(index, established, f.R);
   f.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   frames_.push_back(f);
   return f;

@@ -84,13 +84,16 @@ KeyframeSelector::KeyframeSelector(const EgoMotionOptions& o) : opt_(o) { opt_.c
 void KeyframeSelector::reset() {
   keyframes_.clear();
   kf_ids_.clear();
+  rotation_.setIdentity();
   last_frame_ = -1;
 }
 
-bool KeyframeSelector::add_frame(int frame, const std::vector<std::int64_t>& ids) {
+bool KeyframeSelector::add_frame(int frame, const std::vector<std::int64_t>& ids, const Eigen::Matrix3d& rel_R) {
+  CHANGEDET_CHECK(rel_R.allFinite(), "KeyframeSelector::add_frame: non-finite rotation at frame " << frame);
   CHANGEDET_CHECK(frame > last_frame_, "KeyframeSelector::add_frame: frame " << frame << " after frame "
                                                                              << last_frame_ << " (frames must increase)");
   last_frame_ = frame;
+  rotation_ = rotation_ * rel_R;
   bool key = false;
   if (keyframes_.empty()) {
     key = true;
@@ -98,14 +101,18 @@ bool KeyframeSelector::add_frame(int frame, const std::vector<std::int64_t>& ids
     key = frame - keyframes_.back() >= opt_.keyframe_step;
   } else {
     const int gap = frame - keyframes_.back();
-    if (kf_ids_.empty() && gap < opt_.keyframe_max_gap) {
+    const double turned =
+        std::acos(std::clamp((rotation_.trace() - 1.0) / 2.0, -1.0, 1.0)) * 180.0 / M_PI;
+    if (gap >= opt_.keyframe_min_gap && opt_.keyframe_max_rotation_deg > 0 && turned > opt_.keyframe_max_rotation_deg) {
+      key = true;
+    } else if (kf_ids_.empty() && gap < opt_.keyframe_max_gap) {
       // The keyframe had no established tracks yet (start, after a cut): its reference set
       // is the first later frame's established tracks.
       kf_ids_ = ids;
       std::sort(kf_ids_.begin(), kf_ids_.end());
       return false;
     }
-    if (gap >= opt_.keyframe_max_gap) {
+    if (key || gap >= opt_.keyframe_max_gap) {
       key = true;
     } else if (gap >= opt_.keyframe_min_gap) {
       std::vector<std::int64_t> v(ids);
@@ -125,6 +132,7 @@ bool KeyframeSelector::add_frame(int frame, const std::vector<std::int64_t>& ids
     }
   }
   if (key) {
+    rotation_.setIdentity();
     keyframes_.push_back(frame);
     kf_ids_ = ids;
     std::sort(kf_ids_.begin(), kf_ids_.end());
@@ -132,8 +140,11 @@ bool KeyframeSelector::add_frame(int frame, const std::vector<std::int64_t>& ids
   return key;
 }
 
-std::vector<bool> KeyframeSelector::select(const std::vector<Track>& tracks, int n_frames) {
+std::vector<bool> KeyframeSelector::select(const std::vector<Track>& tracks, int n_frames,
+                                           const std::vector<OdometryFrame>& frames) {
   CHANGEDET_CHECK(n_frames >= 0, "KeyframeSelector::select: n_frames " << n_frames);
+  CHANGEDET_CHECK(frames.empty() || static_cast<int>(frames.size()) == n_frames,
+                  "KeyframeSelector::select: " << frames.size() << " odometry frames for " << n_frames << " frames");
   std::vector<std::vector<std::int64_t>> visible(n_frames);
   for (const Track& t : tracks)
     for (int f = std::max(0, t.start_frame + opt_.keyframe_min_track_age - 1); f <= std::min(t.end_frame(), n_frames - 1);
@@ -141,7 +152,8 @@ std::vector<bool> KeyframeSelector::select(const std::vector<Track>& tracks, int
       visible[f].push_back(t.id);
   reset();
   std::vector<bool> out(n_frames);
-  for (int f = 0; f < n_frames; ++f) out[f] = add_frame(f, visible[f]);
+  for (int f = 0; f < n_frames; ++f)
+    out[f] = add_frame(f, visible[f], frames.empty() ? Eigen::Matrix3d::Identity() : frames[f].R);
   return out;
 }
 

@@ -48,6 +48,8 @@ void EgoMotionOptions::check() const {
   CHANGEDET_CHECK(keyframe_min_survival > 0 && keyframe_min_survival <= 1,
                   "EgoMotionOptions.keyframe_min_survival must be in (0, 1], got " << keyframe_min_survival);
   CHANGEDET_CHECK(keyframe_min_gap >= 1, "EgoMotionOptions.keyframe_min_gap must be >= 1, got " << keyframe_min_gap);
+  CHANGEDET_CHECK(keyframe_max_rotation_deg >= 0 && std::isfinite(keyframe_max_rotation_deg),
+                  "EgoMotionOptions.keyframe_max_rotation_deg must be >= 0, got " << keyframe_max_rotation_deg);
   CHANGEDET_CHECK(keyframe_min_track_age >= 1,
                   "EgoMotionOptions.keyframe_min_track_age must be >= 1, got " << keyframe_min_track_age);
   CHANGEDET_CHECK(keyframe_max_gap >= keyframe_min_gap,

@@ -229,6 +229,13 @@ TEST_CASE("KeyframeSelector: every-N baseline and track survival", "[egomotion]"
   CHECK_FALSE(late.add_frame(1, ids_at(1)));
   CHECK_FALSE(late.add_frame(6, ids_at(6)));  // survival 0.5
   CHECK(late.add_frame(7, ids_at(7)));        // survival 0.4
+  // The rotation trigger: 3 degrees per frame with every track alive -> a keyframe after 4 frames.
+  KeyframeSelector turning(o);
+  keys.clear();
+  for (int f = 0; f < 13; ++f)
+    if (turning.add_frame(f, ids_at(0), rot_y(3.0))) keys.push_back(f);
+  CHECK(keys == std::vector<int>{0, 4, 8, 12});
+  CHECK_THROWS_WITH(turning.add_frame(13, {}, Eigen::Matrix3d::Constant(NAN)), Contains("non-finite rotation"));
   // select() from tracks gives the same as add_frame on the ids the tracks cover.
   std::vector<Track> tracks;
   for (int id = 0; id < 290; ++id) {
@@ -455,8 +462,17 @@ TEST_CASE("VisualOdometry::run on KITTI: metric scale, keyframes, chained path",
   std::vector<int> keys;
   for (const auto& x : all)
     if (x.keyframe) keys.push_back(x.index);
-  CHECK(keys.size() >= 3);
   CHECK(keys.front() == 0);
+  // Sequence 2 turns by ~98 degrees over frames 0..33: the rotation trigger gives a keyframe
+  // at least every ~4 frames there, while sequence 1 (straight) gets far fewer.
+  const auto in_turn = std::count_if(keys.begin(), keys.end(), [](int k) { return k <= 33; });
+  CHECK(in_turn >= 7);
+  auto seq1 = Sequence::Open(test::shared_data("kitti-vo-mini/KITTI_sequence_1"));
+  const auto straight = VisualOdometry(*seq1->intrinsics(), o).run(*seq1);
+  const auto straight_keys =
+      std::count_if(straight.begin(), straight.end(), [](const OdometryFrame& x) { return x.keyframe; });
+  CHECK(straight_keys <= 8);
+  CHECK(straight_keys < static_cast<long>(keys.size()));
   // Unit steps when poses are not used.
   o.metric_from_poses = false;
   const auto unit = VisualOdometry(*seq->intrinsics(), o).run(*seq, 0, 5);
