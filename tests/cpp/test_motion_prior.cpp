@@ -335,7 +335,7 @@ TEST_CASE("vocabulary agrees with brute-force nearest distances", "[motion_prior
   }
 }
 
-TEST_CASE("learner end to end and map-file round trip; corrupt sections raise IoError", "[motion_prior]") {
+TEST_CASE("learner end to end, map-file round trip, corrupt sections raise IoError", "[motion_prior]") {
   // Tracks of a forward-moving camera: points flow away from the image centre.
   std::vector<Track> tracks;
   std::mt19937 rng(1);

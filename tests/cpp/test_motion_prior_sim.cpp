@@ -69,7 +69,7 @@ double share_above(const std::vector<double>& d, double t) {
 
 }  // namespace
 
-TEST_CASE("simulator: static surfaces rarely anomalous, moving objects mostly", "[motion_prior][sim]") {
+TEST_CASE("simulator: anomalous rates of ground-truth static and moving-object motions", "[motion_prior][sim]") {
   sim::Options so;
   so.width = 320;
   so.height = 240;
