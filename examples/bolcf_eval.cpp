@@ -5,7 +5,8 @@
 //       a `changedet simulate` loop dataset: map = its images, queries = tasks.json with the
 //       ±exclusion window; top-1/5/10 recognition (a retrieved frame within 10 m of the
 //       query pose) and the top-1 localization error.
-// Candidates: default, rootsift0.25, rootsift0.125, sift, clahe, patchnorm, both, 3scales.
+// Candidates: default (RootSIFT, patch 0.25 of the width), rootsift0.125+0.25, rootsift0.125,
+// rootsift0.4, sift, clahe, patchnorm, both, 3scales.
 #include <algorithm>
 #include <iomanip>
 #include <iostream>
@@ -24,8 +25,8 @@ std::map<std::string, LocalFeatureOptions> candidates() {
   LocalFeatureOptions d;
   c["default"] = d;
   auto o = d;
-  o.patch_scales = {0.25};
-  c["rootsift0.25"] = o;
+  o.patch_scales = {0.125, 0.25};
+  c["rootsift0.125+0.25"] = o;
   o.patch_scales = {0.125};
   c["rootsift0.125"] = o;
   o = d;
@@ -42,6 +43,8 @@ std::map<std::string, LocalFeatureOptions> candidates() {
   o = d;
   o.patch_scales = {0.125, 0.25, 0.5};
   c["3scales"] = o;
+  o.patch_scales = {0.4};
+  c["rootsift0.4"] = o;
   return c;
 }
 

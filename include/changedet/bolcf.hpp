@@ -57,7 +57,7 @@ struct LocalFeatureOptions {
   int grid_rows = 13;
   int image_width = 320;  ///< images are resized to this width first (0 = keep)
   /// Patch side lengths as fractions of the (resized) image width, one 128-D block each.
-  std::vector<double> patch_scales = {0.125, 0.25};
+  std::vector<double> patch_scales = {0.25};
   /// Blocks per patch scale: "rootsift" (128-D gradient histograms), "patchnorm" (64-D:
   /// the patch averaged to 8x8, zero mean, unit length, as SeqSLAM's patch normalisation),
   /// or "both" (192-D).

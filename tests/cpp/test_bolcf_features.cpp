@@ -49,14 +49,14 @@ TEST_CASE("DenseRootSiftExtractor: a 13x13 grid of unit RootSIFT blocks on a rea
   CHANGEDET_REQUIRE_DATA(path);
   const cv::Mat img = cv::imread(path);
   auto ex = LocalFeatureExtractor::Create(LocalFeatureOptions{});
-  REQUIRE(ex->dimension() == 256);
+  REQUIRE(ex->dimension() == 128);  // one RootSIFT block (patch 0.25 of the width)
   const LocalFeatures f = ex->extract(img);
   REQUIRE(f.size() == 169);
   REQUIRE(f.descriptors.rows == 169);
-  REQUIRE(f.descriptors.cols == 256);
+  REQUIRE(f.descriptors.cols == 128);
   CHECK(f.image_size == img.size());
   for (int i = 0; i < 169; ++i) {
-    for (int b = 0; b < 2; ++b) {
+    for (int b = 0; b < ex->dimension() / 128; ++b) {
       const double n = cv::norm(f.descriptors.row(i).colRange(128 * b, 128 * b + 128));
       CHECK(n == Approx(1.0).margin(1e-4));  // graf1 has texture everywhere
     }
@@ -87,6 +87,15 @@ TEST_CASE("DenseRootSiftExtractor: a 13x13 grid of unit RootSIFT blocks on a rea
   CHECK(same / 169 < 0.1);
   // A flat image has zero descriptors (no gradients), not NaN.
   const LocalFeatures flat = ex->extract(cv::Mat(100, 120, CV_8UC3, cv::Scalar(50, 50, 50)));
+  // Two scales and both block kinds concatenate: 2 x (128 + 64).
+  LocalFeatureOptions two;
+  two.patch_scales = {0.125, 0.25};
+  two.descriptor = "both";
+  const LocalFeatures t = DenseRootSiftExtractor(two).extract(img);
+  REQUIRE(t.descriptors.cols == 384);
+  CHECK(cv::norm(t.descriptors.row(40).colRange(192, 320), f.descriptors.row(40)) < 1e-5);  // same 0.25 RootSIFT block
+  CHECK(cv::norm(t.descriptors.row(40).colRange(128, 192)) == Approx(1.0).margin(1e-4));    // unit patchnorm block
+  CHECK(std::abs(cv::sum(t.descriptors.row(40).colRange(128, 192))[0]) < 1e-3);              // zero mean
   CHECK(cv::checkRange(flat.descriptors));
   CHECK(cv::norm(flat.descriptors) == 0);
 }
