@@ -9,6 +9,7 @@
 //                            [--laplacian-threshold T] [--scales S]
 #include <algorithm>
 #include <chrono>
+#include <ctime>
 #include <cstdio>
 #include <iostream>
 #include <string>
@@ -23,14 +24,21 @@ using namespace changedet;
 
 namespace {
 
-double median_ms(cv::Feature2D& det, const cv::Mat& img, int runs, std::vector<cv::KeyPoint>& kps) {
-  std::vector<double> t;
+// Median wall time of `runs` detections; `cpu_ms` gets the median process CPU time (all
+// threads), which a loaded machine inflates far less than wall time.
+double median_ms(cv::Feature2D& det, const cv::Mat& img, int runs, std::vector<cv::KeyPoint>& kps,
+                 double* cpu_ms = nullptr) {
+  std::vector<double> t, c;
   for (int r = 0; r < runs; ++r) {
     const auto t0 = std::chrono::steady_clock::now();
+    const std::clock_t c0 = std::clock();
     det.detect(img, kps);
+    c.push_back(1000.0 * static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC);
     t.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
   }
   std::sort(t.begin(), t.end());
+  std::sort(c.begin(), c.end());
+  if (cpu_ms) *cpu_ms = c[c.size() / 2];
   return t[t.size() / 2];
 }
 
@@ -115,20 +123,21 @@ int main(int argc, char** argv) {
     cv::Mat big;
     cv::resize(g1, big, cv::Size(1024, 768), 0, 0, cv::INTER_AREA);
     std::printf("threads: %d\n\n", cv::getNumThreads());
-    std::printf("| detector | graf 1->3 rep. | corr. | kp (1/3) | leuven A->B rep. | corr. | kp (A/B) | ms/frame 1024x768 (scaled) | ms 1024x768 (direct) |\n");
-    std::printf("|---|---|---|---|---|---|---|---|---|\n");
+    std::printf("| detector | graf 1->3 rep. | corr. | kp (1/3) | leuven A->B rep. | corr. | kp (A/B) | ms/frame 1024x768 (scaled) | ms 1024x768 (direct) | CPU ms 1024x768 (all threads) |\n");
+    std::printf("|---|---|---|---|---|---|---|---|---|---|\n");
     for (auto& d : dets) {
       std::vector<cv::KeyPoint> k1, k3, ka, kb, kbig;
       const double t1 = median_ms(*d.det, g1, runs, k1), t3 = median_ms(*d.det, g3, runs, k3);
       const double ta = median_ms(*d.det, la, runs, ka), tb = median_ms(*d.det, lb, runs, kb);
-      const double tbig = median_ms(*d.det, big, runs, kbig);
+      double cpu_big = 0;
+      const double tbig = median_ms(*d.det, big, runs, kbig, &cpu_big);
       const double scale_g = 1024.0 * 768.0 / g1.total(), scale_l = 1024.0 * 768.0 / la.total();
       const double scaled = 0.25 * ((t1 + t3) * scale_g + (ta + tb) * scale_l);
       const auto rg = sbow::repeatability(k1, k3, H13, g1.size(), g3.size(), 0.4);
       const auto rl = sbow::repeatability(ka, kb, Hab, la.size(), lb.size(), 0.4);
-      std::printf("| %s | %.1f %% | %d | %zu/%zu | %.1f %% | %d | %zu/%zu | %.1f | %.1f |\n", d.name.c_str(),
+      std::printf("| %s | %.1f %% | %d | %zu/%zu | %.1f %% | %d | %zu/%zu | %.1f | %.1f | %.1f |\n", d.name.c_str(),
                   100 * rg.repeatability, rg.correspondences, k1.size(), k3.size(), 100 * rl.repeatability,
-                  rl.correspondences, ka.size(), kb.size(), scaled, tbig);
+                  rl.correspondences, ka.size(), kb.size(), scaled, tbig, cpu_big);
     }
     return 0;
   } catch (const std::exception& e) {

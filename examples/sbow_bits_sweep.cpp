@@ -218,6 +218,18 @@ int main(int argc, char** argv) {
       j["tasks"] = static_cast<int>(tasks.tasks.size());
       rows.push_back(j);
     }
+    // Chance level: the same features with random likelihoods (mean over 20 draws).
+    {
+      cv::RNG rng(12345);
+      double sum = 0;
+      for (int draw = 0; draw < 20; ++draw) {
+        std::vector<std::vector<eval::ScoredFeature>> rnd(tasks.tasks.size());
+        for (std::size_t t = 0; t < tasks.tasks.size(); ++t)
+          for (const auto& k : queries[t].keypoints) rnd[t].push_back({k.x, k.y, rng.uniform(0.0f, 1.0f)});
+        sum += eval::merged_rank_iair(rnd, boxes).iair;
+      }
+      std::printf("| random L (chance) | %.2f | | | |\n", sum / 20);
+    }
     if (!json_out.empty()) {
       Json out = Json::object();
       out["rows"] = rows;

@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdlib>
+#include <ctime>
 #include <filesystem>
 #include <iomanip>
 #include <sstream>
@@ -68,23 +69,28 @@ BenchRow bench_detector(bool quick) {
   const int reps = quick ? 1 : 3;
   auto ours = sbow::HarrisLaplace::create();
   auto sift = cv::SIFT::create();
-  double best = 1e300, best_base = 1e300;
+  double best = 1e300, best_base = 1e300, cpu = 1e300, cpu_base = 1e300;
   std::size_t n_ours = 0, n_sift = 0;
+  auto cpu_ms = [](std::clock_t c0) { return 1000.0 * static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC; };
   for (int r = 0; r < reps; ++r) {
     std::vector<cv::KeyPoint> k;
     n_ours = n_sift = 0;
     auto t0 = Clock::now();
+    std::clock_t c0 = std::clock();
     for (const auto& f : frames) {
       ours->detect(f, k);
       n_ours += k.size();
     }
     best = std::min(best, ms_since(t0));
+    cpu = std::min(cpu, cpu_ms(c0));
     t0 = Clock::now();
+    c0 = std::clock();
     for (const auto& f : frames) {
       sift->detect(f, k);
       n_sift += k.size();
     }
     best_base = std::min(best_base, ms_since(t0));
+    cpu_base = std::min(cpu_base, cpu_ms(c0));
   }
   const double n = static_cast<double>(frames.size());
   BenchRow row;
@@ -95,7 +101,8 @@ BenchRow bench_detector(bool quick) {
   std::ostringstream note;
   note << "ms per frame, " << source << " (" << frames.size() << " frames, best of " << reps << "), "
        << cv::getNumThreads() << " threads; keypoints/frame ours " << static_cast<int>(n_ours / n) << ", SIFT "
-       << static_cast<int>(n_sift / n);
+       << static_cast<int>(n_sift / n) << "; CPU ms/frame (all threads, robust to a loaded machine) ours "
+       << std::fixed << std::setprecision(1) << cpu / n << ", SIFT " << cpu_base / n;
   row.note = note.str();
   return row;
 }
