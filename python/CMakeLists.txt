@@ -6,7 +6,8 @@ endif()
 find_package(pybind11 CONFIG REQUIRED)
 
 file(GLOB bind_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
-pybind11_add_module(_changedet ${bind_sources})
+# NO_EXTRAS: no LTO (it doubles the link time on 2 cores for no measurable gain here).
+pybind11_add_module(_changedet NO_EXTRAS ${bind_sources})
 target_link_libraries(_changedet PRIVATE changedet)
 target_include_directories(_changedet PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
 set(pkg_dir ${PROJECT_BINARY_DIR}/python/changedet)

@@ -1,4 +1,7 @@
-# C++ unit tests are declared by each component's CMakeLists (changedet_add_test).
+# C++ unit tests are declared by each component's CMakeLists (changedet_add_test); the
+# facade (header-only) is tested here, on a small simulated loop.
+changedet_add_test(facade SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/cpp/test_facade.cpp
+                   MODULES core egomotion motion_prior bolcf sbow evaluation sim)
 
 # Python tests through ctest with the same interpreter the module was built for.
 if(CHANGEDET_BUILD_PYTHON)
@@ -10,6 +13,15 @@ if(CHANGEDET_BUILD_PYTHON)
     set_tests_properties("python: ${name}" PROPERTIES LABELS python
       ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;CHANGEDET_BIN=$<TARGET_FILE:changedet_cli>;CHANGEDET_SHARED_DATA_DIR=${CHANGEDET_SHARED_DATA_DIR};CHANGEDET_TEST_TMP_DIR=${PROJECT_BINARY_DIR}/test_tmp")
   endforeach()
+endif()
+
+# The notebook-style Python example runs in CI (no windows).
+if(CHANGEDET_BUILD_PYTHON)
+  add_test(NAME "python: notebook example"
+           COMMAND ${PYTHON_EXECUTABLE} ${PROJECT_SOURCE_DIR}/examples/python/notebook_demo.py
+                   --out ${PROJECT_BINARY_DIR}/test_tmp/notebook_demo --laps 1.2)
+  set_tests_properties("python: notebook example" PROPERTIES LABELS python
+    ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;MPLBACKEND=Agg")
 endif()
 
 # Install the tree into a prefix, then build and run a tiny consumer project against it.

@@ -1,0 +1,107 @@
+// changedet detect --map MAP --image IMG [--json FILE] [--overlay PNG] [--top R]
+#include <filesystem>
+#include <iostream>
+
+#include <opencv2/imgcodecs.hpp>
+
+#include "changedet/changedet.hpp"
+#include "cli.hpp"
+
+namespace changedet::cli {
+namespace {
+
+int run(const Args& a) {
+  ChangeDetector det = ChangeDetector::load(a.get("map"));
+  if (a.has("top")) {
+    const int r = a.get_int("top");
+    if (r < 1) throw UsageError("--top must be >= 1, got " + std::to_string(r));
+    det.mutable_options().localization.top_r = r;
+  }
+  DetectOptions opt;
+  opt.use_motion_prior = !a.flag("no-prior");
+  std::string img_path = a.get("image");
+  std::vector<Box> gt_boxes;
+  if (a.has("tasks")) {
+    // One task of a tasks.json: its query, its exclusion, its ground-truth boxes.
+    if (!a.has("task")) throw UsageError("--tasks needs --task N");
+    if (a.has("image")) throw UsageError("give either --image or --tasks/--task");
+    const eval::TaskSet ts = eval::TaskSet::Read(a.get("tasks"));
+    const int k = a.get_int("task");
+    if (k < 0 || k >= static_cast<int>(ts.tasks.size()))
+      throw UsageError("--task " + std::to_string(k) + " out of range (the file has " +
+                       std::to_string(ts.tasks.size()) + " tasks)");
+    const auto& t = ts.tasks[k];
+    img_path = std::filesystem::path(a.get("tasks")).parent_path().string() + "/" + t.query;
+    if (ts.exclusion > 0) {
+      opt.exclude_frame = t.query_frame;
+      opt.exclusion = ts.exclusion;
+    }
+    gt_boxes = t.changes;
+  } else if (!a.has("image")) {
+    throw UsageError("--image IMG (or --tasks FILE --task N) is required");
+  }
+  if (a.has("exclude-frame")) {
+    opt.exclude_frame = a.get_int("exclude-frame");
+    opt.exclusion = a.get_int("exclusion");
+  }
+  const cv::Mat img = cv::imread(img_path, cv::IMREAD_COLOR);
+  CHANGEDET_IO_CHECK(!img.empty(), img_path << ": cannot read image");
+  if (!gt_boxes.empty()) eval::clip_boxes(gt_boxes, img.cols, img.rows);
+  const DetectionResult r = det.detect(img, opt);
+
+  Json out = Json::object();
+  Json feats = Json::array();
+  for (const auto& f : r.features) {
+    Json j = Json::object();
+    j["x"] = f.x;
+    j["y"] = f.y;
+    j["scale"] = f.scale;
+    j["likelihood"] = f.likelihood;
+    j["reference_frame"] = f.reference_frame;
+    j["hamming"] = f.hamming;
+    j["anomalous_motion"] = f.anomalous_motion;
+    feats.push_back(j);
+  }
+  out["features"] = feats;
+  out["references"] = r.references;
+  Json loc = Json::array();
+  for (const auto& q : r.localization) {
+    Json j = Json::object();
+    j["frame"] = q.frame;
+    j["distance"] = q.distance;
+    loc.push_back(j);
+  }
+  out["localization"] = loc;
+  Json ms = Json::object();
+  for (const auto& [k, v] : r.ms) ms[k] = v;
+  out["ms"] = ms;
+
+  if (a.has("overlay")) sbow::write_overlay_png(a.get("overlay"), img, r.features, gt_boxes);
+  if (a.has("json")) out.write_file(a.get("json"));
+  if (a.get("json") != "-") {
+    std::cout << img_path << ": " << r.features.size() << " features scored against keyframes";
+    for (int k : r.references) std::cout << " " << k;
+    std::cout << " in " << r.ms.at("total") << " ms\n";
+  }
+  return 0;
+}
+
+const Register reg({"detect",
+                    "per-feature change likelihoods of an image against a map; overlay picture",
+                    "--map MAP (--image IMG | --tasks FILE --task N) [--json FILE] [--overlay PNG] [--top R] [--no-prior]",
+                    {{"map", "MAP", "map file built by `changedet map build`", "", true},
+                     {"image", "IMG", "query image", "", false},
+                     {"tasks", "FILE", "take the query, exclusion and boxes from this tasks.json ...", "", false},
+                     {"task", "N", "... task number N (0-based)", "", false},
+                     {"json", "FILE", "write features, references and timings as JSON ('-' = stdout)", "", false},
+                     {"overlay", "PNG", "write a heatmap of the likelihoods over the image", "", false},
+                     {"top", "R", "reference images retrieved (default: the map's R)", "", false},
+                     {"no-prior", "", "score without the motion prior", "", false},
+                     {"exclude-frame", "F", "leave map frames near F out (loop-closure protocol)", "", false},
+                     {"exclusion", "E", "frames each side of --exclude-frame left out", "400", false}},
+                    0,
+                    {},
+                    run});
+
+}  // namespace
+}  // namespace changedet::cli

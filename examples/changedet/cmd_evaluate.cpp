@@ -1,0 +1,95 @@
+// changedet evaluate --dataset DIR [--tasks FILE] [--json FILE] [options]
+#include <filesystem>
+#include <iomanip>
+#include <iostream>
+#include <sstream>
+
+#include "changedet/changedet.hpp"
+#include "cli.hpp"
+
+namespace changedet::cli {
+namespace {
+
+std::vector<int> parse_int_list(const std::string& s, const std::string& option) {
+  std::vector<int> out;
+  std::stringstream ss(s);
+  std::string tok;
+  while (std::getline(ss, tok, ',')) {
+    char* end = nullptr;
+    const long v = std::strtol(tok.c_str(), &end, 10);
+    if (tok.empty() || *end != '\0' || v < 1 || v > 1000)
+      throw UsageError("--" + option + ": expected a comma-separated list of integers in [1, 1000], got '" + s + "'");
+    out.push_back(static_cast<int>(v));
+  }
+  return out;
+}
+
+int run(const Args& a) {
+  const std::string dataset = a.get("dataset");
+  const std::string tasks_file = a.has("tasks") ? a.get("tasks") : dataset + "/tasks.json";
+  const eval::TaskSet tasks = eval::TaskSet::Read(tasks_file);
+  ChangeDetectorOptions opt;
+  if (a.has("config")) opt = read_options_file(a.get("config"));
+  if (a.flag("no-prior")) opt.learn_motion_prior = false;
+
+  ChangeDetector det(opt);
+  if (a.has("map")) {
+    det = ChangeDetector::load(a.get("map"), a.has("config") ? std::optional<ChangeDetectorOptions>(opt) : std::nullopt);
+  } else {
+    const auto seq = Sequence::Open(dataset);
+    if (a.has("vocabulary"))
+      det.set_vocabulary(std::make_shared<const Vocabulary>(Vocabulary::load_file(a.get("vocabulary"))));
+    Progress bar("map build", seq->size());
+    const MapBuildStats st = det.build_map(*seq, [&](const std::string&, std::size_t d, std::size_t) { bar.update(d); });
+    bar.finish();
+    if (st.vocabulary_trained_on_map)
+      std::cerr << "changedet evaluate: no --vocabulary given: BoLCF vocabulary trained on the map's own frames\n";
+    if (a.has("save-map")) det.save(a.get("save-map"));
+  }
+
+  EvaluationOptions eo;
+  eo.radius_m = a.get_double("radius");
+  if (eo.radius_m <= 0) throw UsageError("--radius must be > 0");
+  if (a.has("max-tasks")) eo.max_tasks = a.get_int("max-tasks");
+  if (a.has("sweep-r")) eo.sweep_r = parse_int_list(a.get("sweep-r"), "sweep-r");
+  Progress bar("evaluate", tasks.tasks.size());
+  const EvaluationReport rep = evaluate_tasks(det, tasks, dataset, eo,
+                                              [&](const std::string&, std::size_t d, std::size_t) { bar.update(d); });
+  bar.finish();
+  Json j = rep.to_json();
+  j["dataset"] = dataset;
+  j["parameters"] = det.options().to_json();
+  if (a.has("json")) j.write_file(a.get("json"));
+  if (a.get("json") != "-") {
+    std::cout << std::fixed << std::setprecision(3) << "tasks " << rep.tasks << ", boxes " << rep.boxes << "\n"
+              << "IAIR " << rep.iair << " (without motion prior " << rep.iair_without_motion_prior << ")\n"
+              << "motion prior better in " << rep.prior_effect.better << "/" << rep.prior_effect.tasks
+              << " tasks (share " << rep.prior_effect.better_share << ")\n"
+              << "localization top1 " << rep.localization.top1 << " top2 " << rep.localization.top2 << " top5 "
+              << rep.localization.top5 << " top10 " << rep.localization.top10 << ", median top-1 error "
+              << rep.localization.median_top1_error_m << " m\n";
+    for (const auto& [k, v] : rep.ms_per_query) std::cout << "ms per query, " << k << ": " << v << "\n";
+  }
+  return 0;
+}
+
+const Register reg({"evaluate",
+                    "runs the paper's protocol on a dataset with tasks",
+                    "--dataset DIR [--tasks FILE] [--json FILE] [--map MAP] [--config YAML] [--radius M] [--sweep-r LIST]",
+                    {{"dataset", "DIR", "sequence folder with tasks.json (e.g. from `changedet simulate`)", "", true},
+                     {"tasks", "FILE", "tasks file (default DIR/tasks.json)", "", false},
+                     {"json", "FILE", "write the results as JSON ('-' = stdout)", "", false},
+                     {"map", "MAP", "use this map instead of building one from DIR", "", false},
+                     {"save-map", "MAP", "save the map built from DIR", "", false},
+                     {"config", "YAML", "parameters (SPEC.md names: R, K, B, Tm, Tc, ...)", "", false},
+                     {"vocabulary", "FILE", "BoLCF vocabulary from `changedet vocab train`", "", false},
+                     {"no-prior", "", "build without the motion prior", "", false},
+                     {"radius", "M", "a retrieved frame within M metres of the query is correct", "10", false},
+                     {"max-tasks", "N", "evaluate the first N tasks only", "", false},
+                     {"sweep-r", "LIST", "also report IAIR for these R, e.g. 1,2,5,10", "", false}},
+                    0,
+                    {},
+                    run});
+
+}  // namespace
+}  // namespace changedet::cli

@@ -1,0 +1,210 @@
+// Python bindings of the facade: ChangeDetector, its options and results, the evaluation driver.
+#include <pybind11/numpy.h>
+#include <pybind11/stl.h>
+
+#include "changedet/changedet.hpp"
+#include "numpy_cv.hpp"
+#include "registry.hpp"
+
+namespace py = pybind11;
+using namespace changedet;
+
+namespace {
+
+py::dict ms_dict(const std::map<std::string, double>& ms) {
+  py::dict d;
+  for (const auto& [k, v] : ms) d[py::str(k)] = v;
+  return d;
+}
+
+py::object json_to_python(const Json& j) {
+  return py::module_::import("json").attr("loads")(j.dump());
+}
+
+}  // namespace
+
+CHANGEDET_PYTHON_BINDINGS(30, facade) {
+  py::class_<ChangeDetectorOptions>(m, "ChangeDetectorOptions",
+                                    "Every pipeline parameter, grouped per component (defaults = SPEC.md).")
+      .def(py::init<>())
+      .def_readwrite("egomotion", &ChangeDetectorOptions::egomotion)
+      .def_readwrite("motion_prior", &ChangeDetectorOptions::motion_prior)
+      .def_readwrite("bolcf", &ChangeDetectorOptions::bolcf)
+      .def_readwrite("localization", &ChangeDetectorOptions::localization)
+      .def_readwrite("detector", &ChangeDetectorOptions::detector)
+      .def_readwrite("bits", &ChangeDetectorOptions::bits, "B: bits per binary SIFT code")
+      .def_readwrite("projection_seed", &ChangeDetectorOptions::projection_seed)
+      .def_readwrite("scorer", &ChangeDetectorOptions::scorer)
+      .def_readwrite("learn_motion_prior", &ChangeDetectorOptions::learn_motion_prior)
+      .def_readwrite("focal_guess", &ChangeDetectorOptions::focal_guess)
+      .def("check", &ChangeDetectorOptions::check)
+      .def("to_dict", [](const ChangeDetectorOptions& o) { return json_to_python(o.to_json()); })
+      .def_static("read", &read_options_file, py::arg("path"), py::arg("base") = ChangeDetectorOptions{},
+                  "Options from a YAML/JSON file (SPEC.md names: R, K, B, Tm, Tc, L, ...).");
+
+  py::class_<MapBuildStats>(m, "MapBuildStats")
+      .def_readonly("frames", &MapBuildStats::frames)
+      .def_readonly("keyframes", &MapBuildStats::keyframes)
+      .def_readonly("anomaly_frames", &MapBuildStats::anomaly_frames)
+      .def_readonly("odometry_failures", &MapBuildStats::odometry_failures)
+      .def_readonly("motion_words", &MapBuildStats::motion_words)
+      .def_readonly("vocabulary_words", &MapBuildStats::vocabulary_words)
+      .def_readonly("vocabulary_trained_on_map", &MapBuildStats::vocabulary_trained_on_map)
+      .def_readonly("intrinsics_guessed", &MapBuildStats::intrinsics_guessed)
+      .def_property_readonly("ms", [](const MapBuildStats& s) { return ms_dict(s.ms); });
+
+  py::class_<DetectOptions>(m, "DetectOptions", "Which map frames a query may use (loop-closure protocol).")
+      .def(py::init<>())
+      .def_readwrite("exclude_frame", &DetectOptions::exclude_frame)
+      .def_readwrite("exclusion", &DetectOptions::exclusion)
+      .def_readwrite("top_r", &DetectOptions::top_r)
+      .def_readwrite("use_motion_prior", &DetectOptions::use_motion_prior);
+
+  py::class_<DetectionResult>(m, "DetectionResult", "Every query feature with its likelihood of change.")
+      .def_property_readonly("xy",
+                             [](const DetectionResult& r) {
+                               py::array_t<float> a({static_cast<py::ssize_t>(r.features.size()), py::ssize_t(2)});
+                               auto v = a.mutable_unchecked<2>();
+                               for (std::size_t i = 0; i < r.features.size(); ++i) {
+                                 v(i, 0) = r.features[i].x;
+                                 v(i, 1) = r.features[i].y;
+                               }
+                               return a;
+                             })
+      .def_property_readonly("likelihood",
+                             [](const DetectionResult& r) {
+                               py::array_t<float> a(static_cast<py::ssize_t>(r.features.size()));
+                               auto v = a.mutable_unchecked<1>();
+                               for (std::size_t i = 0; i < r.features.size(); ++i) v(i) = r.features[i].likelihood;
+                               return a;
+                             })
+      .def_property_readonly("scale",
+                             [](const DetectionResult& r) {
+                               py::array_t<float> a(static_cast<py::ssize_t>(r.features.size()));
+                               auto v = a.mutable_unchecked<1>();
+                               for (std::size_t i = 0; i < r.features.size(); ++i) v(i) = r.features[i].scale;
+                               return a;
+                             })
+      .def_property_readonly("reference_frame",
+                             [](const DetectionResult& r) {
+                               py::array_t<int> a(static_cast<py::ssize_t>(r.features.size()));
+                               auto v = a.mutable_unchecked<1>();
+                               for (std::size_t i = 0; i < r.features.size(); ++i) v(i) = r.features[i].reference_frame;
+                               return a;
+                             })
+      .def_readonly("features", &DetectionResult::features)
+      .def_readonly("references", &DetectionResult::references)
+      .def_property_readonly("localization",
+                             [](const DetectionResult& r) {
+                               py::list l;
+                               for (const auto& q : r.localization) l.append(py::make_tuple(q.frame, q.distance));
+                               return l;
+                             })
+      .def_property_readonly("ms", [](const DetectionResult& r) { return ms_dict(r.ms); })
+      .def("__len__", [](const DetectionResult& r) { return r.features.size(); });
+
+  py::class_<MapFrame>(m, "MapFrame")
+      .def_readonly("index", &MapFrame::index)
+      .def_readonly("timestamp", &MapFrame::timestamp)
+      .def_readonly("image_path", &MapFrame::image_path)
+      .def_readonly("pose", &MapFrame::pose)
+      .def_readonly("keyframe", &MapFrame::keyframe)
+      .def_readonly("anomaly", &MapFrame::anomaly)
+      .def_readonly("curvature_deg", &MapFrame::curvature_deg);
+
+  py::class_<ChangeDetector>(m, "ChangeDetector",
+                             "The whole pipeline: build a view-sequence map, then localize and score query images.")
+      .def(py::init<ChangeDetectorOptions>(), py::arg("options") = ChangeDetectorOptions{})
+      .def_property_readonly("options", &ChangeDetector::options)
+      .def("set_options", [](ChangeDetector& d, const ChangeDetectorOptions& o) {
+        o.check();
+        d.mutable_options() = o;
+      })
+      .def(
+          "build_map",
+          [](ChangeDetector& d, const Sequence& seq, py::object progress) {
+            ChangeDetector::Progress cb;
+            if (!progress.is_none()) {
+              cb = [progress](const std::string& stage, std::size_t done, std::size_t total) {
+                py::gil_scoped_acquire gil;
+                progress(stage, done, total);
+              };
+            }
+            py::gil_scoped_release release;
+            return d.build_map(seq, cb);
+          },
+          py::arg("sequence"), py::arg("progress") = py::none(),
+          "Ego-motion, motion prior, BoLCF vocabulary + index and SBoW keyframe features. "
+          "progress(stage, done, total) is called from time to time.")
+      .def(
+          "add_frames",
+          [](ChangeDetector& d, const Sequence& seq, std::size_t first, std::size_t count) {
+            py::gil_scoped_release release;
+            return d.add_frames(seq, first, count);
+          },
+          py::arg("sequence"), py::arg("first") = 0, py::arg("count") = 0)
+      .def(
+          "set_motion_prior",
+          [](ChangeDetector& d, std::shared_ptr<MotionVocabulary> p) { d.set_motion_prior(std::move(p)); },
+          py::arg("prior"), "Use a motion prior learned elsewhere (build_map then learns none).")
+      .def(
+          "set_vocabulary", [](ChangeDetector& d, std::shared_ptr<Vocabulary> v) { d.set_vocabulary(std::move(v)); },
+          py::arg("vocabulary"), "Use a BoLCF vocabulary trained on an independent image set.")
+      .def("save", &ChangeDetector::save, py::arg("path"), py::call_guard<py::gil_scoped_release>())
+      .def_static(
+          "load",
+          [](const std::string& path) {
+            py::gil_scoped_release release;
+            return ChangeDetector::load(path);
+          },
+          py::arg("path"))
+      .def("has_map", &ChangeDetector::has_map)
+      .def("__len__", &ChangeDetector::size)
+      .def_property_readonly("frames", &ChangeDetector::frames)
+      .def("keyframes", &ChangeDetector::keyframes)
+      .def_property_readonly("motion_prior",
+                             [](const ChangeDetector& d) {
+                               // A copy: Python owns it independently of the detector.
+                               return d.motion_prior() ? std::make_shared<MotionVocabulary>(*d.motion_prior())
+                                                       : std::shared_ptr<MotionVocabulary>();
+                             })
+      .def(
+          "localize",
+          [](const ChangeDetector& d, const py::array& image, int top_r, const DetectOptions& o) {
+            const cv::Mat img = python::image_from_numpy(image);
+            py::gil_scoped_release release;
+            return d.localize(img, top_r, o);
+          },
+          py::arg("image"), py::arg("top_r") = 0, py::arg("options") = DetectOptions{},
+          "Top-R map frames (best first) for a uint8 image.")
+      .def(
+          "detect",
+          [](const ChangeDetector& d, const py::array& image, const DetectOptions& o) {
+            const cv::Mat img = python::image_from_numpy(image);
+            py::gil_scoped_release release;
+            return d.detect(img, o);
+          },
+          py::arg("image"), py::arg("options") = DetectOptions{},
+          "Localize, predict from the references, score every feature; returns a DetectionResult.");
+
+  py::class_<EvaluationOptions>(m, "EvaluationOptions")
+      .def(py::init<>())
+      .def_readwrite("radius_m", &EvaluationOptions::radius_m)
+      .def_readwrite("max_tasks", &EvaluationOptions::max_tasks)
+      .def_readwrite("sweep_r", &EvaluationOptions::sweep_r);
+
+  m.def(
+      "evaluate",
+      [](const ChangeDetector& d, const std::string& dataset, const std::string& tasks_file,
+         const EvaluationOptions& o) {
+        const eval::TaskSet ts = eval::TaskSet::Read(tasks_file.empty() ? dataset + "/tasks.json" : tasks_file);
+        EvaluationReport rep;
+        {
+          py::gil_scoped_release release;
+          rep = evaluate_tasks(d, ts, dataset, o);
+        }
+        return json_to_python(rep.to_json());
+      },
+      py::arg("detector"), py::arg("dataset"), py::arg("tasks") = "", py::arg("options") = EvaluationOptions{},
+      "The paper's protocol on a dataset with tasks.json; returns the `changedet evaluate` JSON as a dict.");
+}

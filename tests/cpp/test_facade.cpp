@@ -1,0 +1,286 @@
+// The facade on a small simulated loop: build, save/load, localize, detect, add_frames,
+// concurrent queries, and the evaluation driver against a random-likelihood baseline.
+#include <fcntl.h>
+#include <sys/file.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <fstream>
+#include <optional>
+#include <cmath>
+#include <filesystem>
+#include <random>
+#include <thread>
+
+#include <opencv2/imgcodecs.hpp>
+
+#include "changedet/changedet.hpp"
+#include "changedet/sim.hpp"
+#include "test_util.hpp"
+
+using namespace changedet;
+
+namespace {
+
+// One small loop dataset and its map, shared by the test cases. ctest runs each test case
+// in its own process (two at a time), so they are made once under a file lock and reused.
+struct Dataset {
+  std::string dir;
+  int tasks = 0;
+};
+
+class FileLock {
+ public:
+  explicit FileLock(const std::string& path) : fd_(::open(path.c_str(), O_RDWR | O_CREAT, 0644)) {
+    if (fd_ >= 0) ::flock(fd_, LOCK_EX);
+  }
+  ~FileLock() {
+    if (fd_ >= 0) ::close(fd_);
+  }
+
+ private:
+  int fd_;
+};
+
+const std::string& shared_root() {
+  static const std::string root = [] {
+    const std::string r = std::string(CHANGEDET_TEST_TMP_DIR) + "/facade_shared";
+    std::filesystem::create_directories(r);
+    return r;
+  }();
+  return root;
+}
+
+const Dataset& dataset() {
+  static const Dataset d = [] {
+    Dataset out;
+    out.dir = shared_root() + "/loop";
+    FileLock lock(shared_root() + "/lock");
+    if (!std::filesystem::exists(out.dir + "/DONE")) {
+      std::filesystem::remove_all(out.dir);
+      sim::Options o;
+      o.width = 320;
+      o.height = 240;
+      o.fx = o.fy = 795.0 * 320 / 1024;
+      o.fps = 5;  // 1.8 m per frame: laps in few frames
+      o.exclusion = 60;
+      o.task_step = 10;
+      o.seed = 7;
+      const sim::Simulator probe(o);
+      o.frames = static_cast<int>(std::ceil(1.6 * probe.route_length() / (o.speed / o.fps)));
+      sim::simulate(o, out.dir);
+      std::ofstream(out.dir + "/DONE") << "ok\n";
+    }
+    out.tasks = static_cast<int>(eval::TaskSet::Read(out.dir + "/tasks.json").tasks.size());
+    return out;
+  }();
+  return d;
+}
+
+ChangeDetectorOptions small_options() {
+  ChangeDetectorOptions o;
+  o.motion_prior.database_size = 2000;
+  o.motion_prior.rounds = 20;
+  o.motion_prior.words = 300;
+  o.bolcf.vocabulary.words = 4096;
+  return o;
+}
+
+}  // namespace
+
+// The map of that dataset, built once (saved; later processes load it).
+struct Built {
+  ChangeDetector det;
+  std::optional<MapBuildStats> stats;  ///< only in the process that built it
+};
+
+const Built& built() {
+  static const Built b = [] {
+    const Dataset& d = dataset();
+    const std::string path = shared_root() + "/loop.map";
+    FileLock lock(shared_root() + "/lock");
+    if (std::filesystem::exists(path)) {
+      try {
+        return Built{ChangeDetector::load(path), std::nullopt};
+      } catch (const std::exception&) {
+        // A map from an older build: rebuild it.
+      }
+    }
+    Built out{ChangeDetector(small_options()), std::nullopt};
+    out.stats = out.det.build_map(*Sequence::Open(d.dir));
+    out.det.save(path);
+    return out;
+  }();
+  return b;
+}
+
+TEST_CASE("ChangeDetector builds a map from a simulated loop and finds the changes", "[facade][sim]") {
+  const Dataset& d = dataset();
+  const auto seq = Sequence::Open(d.dir);
+  const ChangeDetector& det = built().det;
+  INFO("frames " << det.size() << ", keyframes " << det.keyframes().size() << ", tasks " << d.tasks);
+  REQUIRE(det.size() == seq->size());
+  REQUIRE(det.keyframes().size() >= seq->size() / 10);
+  REQUIRE(det.motion_prior() != nullptr);
+  REQUIRE(det.motion_prior()->size() > 0);
+  if (built().stats) {
+    REQUIRE(built().stats->frames == seq->size());
+    REQUIRE(built().stats->vocabulary_trained_on_map);
+  }
+
+  const eval::TaskSet tasks = eval::TaskSet::Read(d.dir + "/tasks.json");
+  REQUIRE(tasks.tasks.size() >= 5);
+
+  // The protocol against a baseline that would pass a broken scorer: the same features
+  // with shuffled likelihoods.
+  EvaluationOptions eo;
+  eo.sweep_r = {1, 5};
+  const EvaluationReport rep = evaluate_tasks(det, tasks, d.dir, eo);
+  REQUIRE(rep.tasks == static_cast<int>(tasks.tasks.size()));
+  REQUIRE(rep.boxes > 0);
+  CHECK(rep.localization.top10 >= 0.8);
+  std::vector<std::vector<eval::ScoredFeature>> shuffled;
+  std::vector<std::vector<Box>> boxes;
+  std::mt19937 rng(3);
+  for (std::size_t t = 0; t < tasks.tasks.size(); ++t) {
+    const cv::Mat img = cv::imread(d.dir + "/" + tasks.tasks[t].query);
+    const auto q = det.extract_query(img);
+    std::vector<eval::ScoredFeature> f;
+    std::uniform_real_distribution<float> u(0, 1);
+    for (const auto& k : q.keypoints) f.push_back({k.x, k.y, u(rng)});
+    shuffled.push_back(f);
+    boxes.push_back(tasks.tasks[t].changes);
+    eval::clip_boxes(boxes.back(), img.cols, img.rows);
+  }
+  const double random_iair = eval::merged_rank_iair(shuffled, boxes).iair;
+  INFO("IAIR " << rep.iair << " (without prior " << rep.iair_without_motion_prior << "), random " << random_iair
+               << ", top10 " << rep.localization.top10);
+  REQUIRE(rep.iair < 0.7 * random_iair);
+  REQUIRE(rep.iair_vs_r.size() == 2);
+}
+
+TEST_CASE("ChangeDetector save and load, concurrency and bad queries", "[facade][sim]") {
+  const Dataset& d = dataset();
+  const ChangeDetector& det = built().det;
+  const eval::TaskSet tasks = eval::TaskSet::Read(d.dir + "/tasks.json");
+  SECTION("save and load give the same answers; corrupt maps are refused") {
+    const std::string path = test::temp_dir("facade_saveload") + "/facade.map";
+    det.save(path);
+    const ChangeDetector loaded = ChangeDetector::load(path);
+    REQUIRE(loaded.size() == det.size());
+    REQUIRE(loaded.keyframes() == det.keyframes());
+    REQUIRE((loaded.motion_prior() != nullptr) == (det.motion_prior() != nullptr));
+    const cv::Mat img = cv::imread(d.dir + "/" + tasks.tasks[0].query);
+    DetectOptions o;
+    o.exclude_frame = tasks.tasks[0].query_frame;
+    o.exclusion = tasks.exclusion;
+    // Exact NBNN on both (the fast search's approximate word look-up is not part of what
+    // is saved), then the same references scored by both.
+    QueryOptions exact = det.options().localization;
+    exact.exact = true;
+    exact.exclude_frame = o.exclude_frame;
+    exact.exclusion = o.exclusion;
+    const auto la = det.localizer().localize(img, exact);
+    const auto lb = loaded.localizer().localize(img, exact);
+    REQUIRE(la.size() == lb.size());
+    for (std::size_t i = 0; i < la.size(); ++i) {
+      REQUIRE(la[i].frame == lb[i].frame);
+      REQUIRE(la[i].distance == lb[i].distance);
+    }
+    const DetectionResult a = det.detect(img, o);
+    const auto qa = det.extract_query(img);
+    const auto sa = det.score_against(qa, a.references, true);
+    const auto sb = loaded.score_against(loaded.extract_query(img), a.references, true);
+    REQUIRE(sa.size() == sb.size());
+    for (std::size_t i = 0; i < sa.size(); ++i) {
+      REQUIRE(sa[i].likelihood == sb[i].likelihood);
+      REQUIRE(sa[i].reference_frame == sb[i].reference_frame);
+    }
+    for (const int f : a.references) REQUIRE(std::abs(f - o.exclude_frame) > o.exclusion);
+    REQUIRE(a.ms.count("localize"));
+    REQUIRE_THROWS_AS(ChangeDetector::load(d.dir + "/tasks.json"), IoError);
+  }
+
+  SECTION("concurrent detect calls give exactly the serial results") {
+    std::vector<cv::Mat> images;
+    for (std::size_t t = 0; t < std::min<std::size_t>(4, tasks.tasks.size()); ++t)
+      images.push_back(cv::imread(d.dir + "/" + tasks.tasks[t].query));
+    std::vector<DetectionResult> serial;
+    for (const auto& im : images) serial.push_back(det.detect(im));
+    std::vector<std::vector<DetectionResult>> par(4, std::vector<DetectionResult>(images.size()));
+    std::vector<std::thread> threads;
+    for (int th = 0; th < 4; ++th)
+      threads.emplace_back([&, th] {
+        for (std::size_t i = 0; i < images.size(); ++i) par[th][i] = det.detect(images[(i + th) % images.size()]);
+      });
+    for (auto& t : threads) t.join();
+    for (int th = 0; th < 4; ++th)
+      for (std::size_t i = 0; i < images.size(); ++i) {
+        const auto& s = serial[(i + th) % images.size()];
+        const auto& p = par[th][i];
+        REQUIRE(s.references == p.references);
+        REQUIRE(s.features.size() == p.features.size());
+        for (std::size_t k = 0; k < s.features.size(); ++k) REQUIRE(s.features[k].likelihood == p.features[k].likelihood);
+      }
+  }
+
+  SECTION("bad queries raise clear errors") {
+    REQUIRE_THROWS_WITH(det.detect(cv::Mat()), Catch::Contains("empty"));
+    REQUIRE_THROWS_AS(det.detect(cv::Mat(10, 10, CV_32F, cv::Scalar(0))), std::invalid_argument);
+    // A black frame has no features: an answer with none, not a crash.
+    const DetectionResult r = det.detect(cv::Mat(240, 320, CV_8UC3, cv::Scalar::all(0)));
+    REQUIRE(r.features.empty());
+  }
+}
+
+TEST_CASE("ChangeDetector::add_frames extends a map without rebuilding it", "[facade][sim]") {
+  const Dataset& d = dataset();
+  const auto seq = Sequence::Open(d.dir);
+  const std::size_t half = seq->size() / 2;
+  ChangeDetector det(small_options());
+  // Build from the first half only, through a sub-sequence folder of symlinks.
+  const std::string part = test::temp_dir("facade_half");
+  std::filesystem::create_directories(part + "/images");
+  for (std::size_t i = 0; i < half; ++i)
+    std::filesystem::create_symlink(seq->frame(i).image_path,
+                                    part + "/images/" + std::filesystem::path(seq->frame(i).image_path).filename().string());
+  std::filesystem::copy_file(d.dir + "/calib.txt", part + "/calib.txt");
+  det.build_map(*Sequence::Open(part));
+  REQUIRE(det.size() == half);
+  const auto kf_before = det.keyframes();
+  const MapBuildStats st = det.add_frames(*seq, half);
+  REQUIRE(det.size() == seq->size());
+  REQUIRE(st.frames == seq->size() - half);
+  REQUIRE(det.keyframes().size() > kf_before.size());
+  REQUIRE(det.localizer().index().size() == seq->size());
+  const std::string path = part + "/extended.map";
+  det.save(path);
+  REQUIRE(ChangeDetector::load(path).size() == seq->size());
+  REQUIRE_THROWS_AS(ChangeDetector().add_frames(*seq), std::runtime_error);
+}
+
+TEST_CASE("read_options_file takes SPEC names and refuses typos", "[facade]") {
+  const std::string dir = test::temp_dir("facade_options");
+  {
+    cv::FileStorage fs(dir + "/o.yaml", cv::FileStorage::WRITE);
+    fs << "R" << 5 << "B" << 64 << "Tm" << 12.5 << "motion_prior" << 0 << "keyframe_mode" << "track_survival";
+  }
+  const ChangeDetectorOptions o = read_options_file(dir + "/o.yaml");
+  REQUIRE(o.localization.top_r == 5);
+  REQUIRE(o.bits == 64);
+  REQUIRE(o.motion_prior.tm == 12.5);
+  REQUIRE_FALSE(o.learn_motion_prior);
+  REQUIRE(o.egomotion.keyframe_mode == KeyframeMode::TrackSurvival);
+  REQUIRE(o.to_json().at("B").as_int() == 64);
+  {
+    cv::FileStorage fs(dir + "/bad.yaml", cv::FileStorage::WRITE);
+    fs << "Rr" << 5;
+  }
+  REQUIRE_THROWS_WITH(read_options_file(dir + "/bad.yaml"), Catch::Contains("Rr"));
+  {
+    cv::FileStorage fs(dir + "/bad2.yaml", cv::FileStorage::WRITE);
+    fs << "B" << 7;
+  }
+  REQUIRE_THROWS_WITH(read_options_file(dir + "/bad2.yaml"), Catch::Contains("bits"));
+  REQUIRE_THROWS_AS(read_options_file(dir + "/missing.yaml"), IoError);
+}

@@ -1,0 +1,106 @@
+"""The whole pipeline from Python, as a notebook user runs it: simulate a small loop,
+build a map, detect, save/load, evaluate."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+import changedet as cd
+
+
+@pytest.fixture(scope="module")
+def loop(tmp_path_factory):
+    d = tmp_path_factory.mktemp("loop")
+    o = cd.sim.Options()
+    o.width, o.height = 320, 240
+    o.fx = o.fy = 795.0 * 320 / 1024
+    o.fps = 5
+    o.exclusion = 60
+    o.task_step = 10
+    o.seed = 11
+    o.image_format = "jpg"
+    lap = cd.sim.Simulator(o).route_length()
+    o.frames = int(math.ceil(1.35 * lap / (o.speed / o.fps)))
+    stats = cd.sim.simulate(str(d), options=o)
+    assert stats.tasks > 0
+    return d
+
+
+@pytest.fixture(scope="module")
+def detector(loop):
+    opt = cd.ChangeDetectorOptions()
+    opt.motion_prior.database_size = 2000
+    opt.motion_prior.rounds = 10
+    opt.motion_prior.words = 200
+    opt.bolcf.vocabulary.words = 2048
+    det = cd.ChangeDetector(opt)
+    stages = []
+    stats = det.build_map(cd.Sequence.open(str(loop)), progress=lambda s, d, t: stages.append(s))
+    assert stats.frames == len(det) and stats.keyframes == len(det.keyframes())
+    assert stats.vocabulary_trained_on_map and stats.motion_words > 0
+    assert "odometry" in stages and "total" in stats.ms
+    return det
+
+
+def first_task(loop):
+    tasks = json.loads((loop / "tasks.json").read_text())
+    return tasks, tasks["tasks"][0]
+
+
+def test_detect_scores_every_feature(loop, detector):
+    tasks, t = first_task(loop)
+    img = cd.Sequence.open(str(loop)).load_image(t["query_frame"])
+    opts = cd.DetectOptions()
+    opts.exclude_frame = t["query_frame"]
+    opts.exclusion = tasks["exclusion"]
+    r = detector.detect(img, opts)
+    assert r.xy.dtype == np.float32 and r.xy.shape == (len(r), 2)
+    assert r.likelihood.shape == (len(r),) and np.all(np.isfinite(r.likelihood))
+    assert len(r) > 50
+    assert 0 < len(r.references) <= 10
+    assert all(abs(f - t["query_frame"]) > tasks["exclusion"] for f in r.references)
+    assert set(r.reference_frame) <= set(r.references) | {-1}
+    assert {"localize", "extract", "score"} <= set(r.ms)
+    ranked = detector.localize(img, 5, opts)
+    assert len(ranked) == 5 and ranked[0].distance <= ranked[-1].distance
+
+
+def test_bad_images_raise_value_error(detector):
+    with pytest.raises(ValueError, match="uint8"):
+        detector.detect(np.zeros((20, 20), dtype=np.float32))
+    with pytest.raises(ValueError):
+        detector.detect(np.zeros((0, 20), dtype=np.uint8))
+    # A strided (non-contiguous) view is copied, not misread.
+    img = np.zeros((480, 640, 3), dtype=np.uint8)[::2, ::2]
+    assert len(detector.detect(img)) == 0
+
+
+def test_save_load_and_evaluate(loop, detector, tmp_path):
+    path = str(tmp_path / "loop.map")
+    detector.save(path)
+    loaded = cd.ChangeDetector.load(path)
+    assert len(loaded) == len(detector) and loaded.keyframes() == detector.keyframes()
+    assert loaded.options.localization.top_r == 10
+    opts = cd.EvaluationOptions()
+    opts.sweep_r = [1, 10]
+    rep = cd.evaluate(loaded, str(loop), options=opts)
+    for key in ("tasks", "boxes", "iair", "iair_without_motion_prior", "motion_prior_better_share",
+                "localization", "ms_per_query"):
+        assert key in rep
+    assert rep["tasks"] > 0 and rep["iair"] > 0
+    assert set(rep["localization"]) >= {"top1", "top2", "top5", "top10"}
+    assert [row["R"] for row in rep["iair_vs_r"]] == [1, 10]
+    with pytest.raises(RuntimeError, match="no map"):
+        cd.ChangeDetector().detect(np.zeros((10, 10), dtype=np.uint8))
+
+
+def test_options_from_yaml(tmp_path):
+    f = tmp_path / "o.yaml"
+    f.write_text("%YAML:1.0\n---\nR: 5\nB: 64\nTm: 12.5\n")
+    o = cd.ChangeDetectorOptions.read(str(f))
+    assert o.localization.top_r == 5 and o.bits == 64 and o.motion_prior.tm == 12.5
+    assert o.to_dict()["B"] == 64
+    f.write_text("%YAML:1.0\n---\nRR: 5\n")
+    with pytest.raises(RuntimeError, match="RR"):
+        cd.ChangeDetectorOptions.read(str(f))
