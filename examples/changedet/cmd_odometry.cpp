@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdlib>
+#include <ctime>
 #include <filesystem>
 #include <iomanip>
 #include <iostream>
@@ -314,13 +315,15 @@ double median_rot_err(const std::vector<Eigen::Matrix3d>& est, const std::vector
 BenchRow bench(bool quick) {
   const BenchData d = bench_frames(quick ? 4 : 51);
   const int reps = quick ? 1 : 2;
-  double best = 1e300, best_base = 1e300;
+  double best = 1e300, best_base = 1e300, cpu = 1e300, cpu_base = 1e300;
   std::vector<Eigen::Matrix3d> ours, base;
   int ok = 0;
   for (int r = 0; r < reps; ++r) {
     VisualOdometry vo(d.K);
     const auto t0 = std::chrono::steady_clock::now();
+    const std::clock_t c0 = std::clock();
     for (const auto& f : d.frames) vo.process(f);
+    cpu = std::min(cpu, 1000.0 * static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC);
     best = std::min(best, std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
     ours.clear();
     ok = 0;
@@ -329,7 +332,9 @@ BenchRow bench(bool quick) {
       ok += f.valid() ? 1 : 0;
     }
     const auto t1 = std::chrono::steady_clock::now();
+    const std::clock_t c1 = std::clock();
     base = baseline_vo(d);
+    cpu_base = std::min(cpu_base, 1000.0 * static_cast<double>(std::clock() - c1) / CLOCKS_PER_SEC);
     best_base =
         std::min(best_base, std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t1).count());
   }
@@ -341,7 +346,8 @@ BenchRow bench(bool quick) {
   row.baseline_ms = best_base / n;
   std::ostringstream note;
   note << std::fixed << std::setprecision(1) << 1000.0 / row.ms << " fps tracking+VO per frame on " << d.source
-       << ", " << cv::getNumThreads() << " threads; median rot err " << std::setprecision(3)
+       << ", " << cv::getNumThreads() << " threads; CPU " << cpu / n << " ms/frame (baseline " << cpu_base / n
+       << "); median rot err " << std::setprecision(3)
        << median_rot_err(ours, d.gt) << " deg (" << ok << "/" << d.frames.size() - 1 << " ok) vs baseline "
        << median_rot_err(base, d.gt) << " deg";
   row.note = note.str();
