@@ -236,8 +236,12 @@ TEST_CASE("ChangeDetector save and load, concurrency and bad queries", "[facade]
 TEST_CASE("ChangeDetector::add_frames extends a map without rebuilding it", "[facade][sim]") {
   const Dataset& d = dataset();
   const auto seq = Sequence::Open(d.dir);
-  const std::size_t half = seq->size() / 2;
-  ChangeDetector det(small_options());
+  // A small base map (a third of the route, a tiny vocabulary) keeps this test cheap.
+  const std::size_t half = seq->size() / 3;
+  ChangeDetectorOptions o = small_options();
+  o.bolcf.vocabulary.words = 512;
+  o.motion_prior.rounds = 5;
+  ChangeDetector det(o);
   // Build from the first half only, through a sub-sequence folder of symlinks.
   const std::string part = test::temp_dir("facade_half");
   std::filesystem::create_directories(part + "/images");
@@ -248,14 +252,19 @@ TEST_CASE("ChangeDetector::add_frames extends a map without rebuilding it", "[fa
   det.build_map(*Sequence::Open(part));
   REQUIRE(det.size() == half);
   const auto kf_before = det.keyframes();
-  const MapBuildStats st = det.add_frames(*seq, half);
-  REQUIRE(det.size() == seq->size());
-  REQUIRE(st.frames == seq->size() - half);
+  const std::size_t added = 60;
+  const MapBuildStats st = det.add_frames(*seq, half, added);
+  REQUIRE(det.size() == half + added);
+  REQUIRE(st.frames == added);
   REQUIRE(det.keyframes().size() > kf_before.size());
-  REQUIRE(det.localizer().index().size() == seq->size());
+  REQUIRE(det.localizer().index().size() == half + added);
+  REQUIRE(det.frames().back().image_path == seq->frame(half + added - 1).image_path);
+  // The added frames are found again by localization.
+  const auto top = det.localize(seq->load_image(half + added / 2), 3);
+  REQUIRE(std::abs(top.front().frame - static_cast<int>(half + added / 2)) <= 3);
   const std::string path = part + "/extended.map";
   det.save(path);
-  REQUIRE(ChangeDetector::load(path).size() == seq->size());
+  REQUIRE(ChangeDetector::load(path).size() == half + added);
   REQUIRE_THROWS_AS(ChangeDetector().add_frames(*seq), std::runtime_error);
 }
 
