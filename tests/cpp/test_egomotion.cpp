@@ -352,6 +352,17 @@ TEST_CASE("KltTracker on KITTI frames: long tracks with whole history, checks", 
   const auto done = tr.take_finished_tracks();
   CHECK(done.size() + tr.tracks().size() == total);
   CHECK(tr.tracks().size() == tr.active().size());
+  // end_all_tracks: the next frame starts afresh; reset forgets everything.
+  tr.end_all_tracks();
+  CHECK(tr.active().empty());
+  const auto cut = tr.process(seq->load_image(17, cv::IMREAD_GRAYSCALE));
+  CHECK(cut.tracked == 0);
+  CHECK(cut.detected > 300);
+  tr.reset();
+  CHECK(tr.frames() == 0);
+  CHECK(tr.tracks().empty());
+  CHECK(tr.stats().empty());
+  CHECK_NOTHROW(tr.process(cv::Mat(100, 100, CV_8U, cv::Scalar(0))));  // a new size after reset is fine
   // Without history of finished tracks memory stays bounded.
   EgoMotionOptions o;
   o.keep_finished_tracks = false;
@@ -473,6 +484,11 @@ TEST_CASE("VisualOdometry::run on KITTI: metric scale, keyframes, chained path",
       std::count_if(straight.begin(), straight.end(), [](const OdometryFrame& x) { return x.keyframe; });
   CHECK(straight_keys <= 8);
   CHECK(straight_keys < static_cast<long>(keys.size()));
+  // Plain RANSAC instead of USAC_ACCURATE is an option (ransac_method = cv::RANSAC = 8).
+  EgoMotionOptions plain;
+  plain.ransac_method = 8;
+  const auto pr = VisualOdometry(*seq->intrinsics(), plain).run(*seq, 0, 4);
+  for (int i = 1; i < 4; ++i) CHECK(pr[i].status == OdometryStatus::Ok);
   // Unit steps when poses are not used.
   o.metric_from_poses = false;
   const auto unit = VisualOdometry(*seq->intrinsics(), o).run(*seq, 0, 5);
