@@ -29,3 +29,9 @@ add_dependencies(_changedet changedet_python_files)
 set(CHANGEDET_PYTHON_INSTALL_DIR lib/python3/dist-packages CACHE STRING "Where the Python package is installed, below the prefix")
 install(TARGETS _changedet LIBRARY DESTINATION ${CHANGEDET_PYTHON_INSTALL_DIR}/changedet)
 install(FILES ${py_files} DESTINATION ${CHANGEDET_PYTHON_INSTALL_DIR}/changedet)
+
+# A .pyi stub for IDEs, generated from the compiled module's signatures.
+add_custom_command(TARGET _changedet POST_BUILD
+  COMMAND ${PYTHON_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/tools/gen_stubs.py ${PROJECT_BINARY_DIR}/python ${pkg_dir}/_changedet.pyi
+  COMMENT "Generating the _changedet.pyi stub" VERBATIM)
+install(FILES ${pkg_dir}/_changedet.pyi DESTINATION ${CHANGEDET_PYTHON_INSTALL_DIR}/changedet)
