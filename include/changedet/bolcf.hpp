@@ -9,7 +9,7 @@
 //
 // Typical use (what the facade does):
 //   auto ex = LocalFeatureExtractor::Create(LocalFeatureOptions{});      // built-in default
-//   auto vocab = std::make_shared<const Vocabulary>(train_vocabulary(training_seq, opts));
+//   auto vocab = std::make_shared<const Vocabulary>(train_vocabulary(*training_seq, *ex));
 //   BolcfIndex index(vocab);
 //   index.add(frame, vocab->encode(ex->extract(image).descriptors));
 //   auto top = index.query(ex->extract(query).descriptors, QueryOptions{});  // top_r = 10
@@ -223,7 +223,7 @@ struct QueryOptions {
   bool exact = false;        ///< brute-force NBNN over every allowed map image
   // fast search
   int knn_words = 32;        ///< nearest words looked up per query feature
-  int flann_checks = 128;    ///< FLANN leaves checked per nearest-word search
+  int flann_checks = 512;    ///< FLANN leaves checked per nearest-word search
   int max_rerank = 50;       ///< exact re-rankings at most (in bound order; at least top_r)
   // exclusion: frames f with |f - exclude_frame| <= exclusion are left out (SPEC: 400)
   int exclude_frame = -1;    ///< < 0: no exclusion

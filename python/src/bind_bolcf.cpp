@@ -211,7 +211,7 @@ CHANGEDET_PYTHON_BINDINGS(10, bolcf) {
             std::copy(dist.begin(), dist.end(), da.mutable_data());
             return py::make_tuple(wa, da);
           },
-          py::arg("queries"), py::arg("k"), py::arg("checks") = 128, "(words, distances), each (N, k), ascending.");
+          py::arg("queries"), py::arg("k"), py::arg("checks") = 512, "(words, distances), each (N, k), ascending.");
 
   m.def(
       "train_vocabulary",
