@@ -25,7 +25,7 @@ struct Lighting {
   double sun_azimuth_deg = 35;     ///< sun heading in the ground plane (0 = world +z, 90 = +x)
   double sun_elevation_deg = 40;   ///< above the horizon
   double ambient = 0.6;            ///< share of the light that is not direct sun (0..1)
-  bool shadows = false;            ///< cast sun shadows (shadow map; costs ~30 % speed)
+  bool shadows = false;            ///< cast sun shadows: not implemented yet; true is rejected by check()
 
   void check() const;
 };

@@ -23,7 +23,6 @@ namespace {
 constexpr double kPi = 3.14159265358979323846;
 constexpr double kQueryTimeOffset = 5000.0;  // pair mode: the query traversal's world time origin (s)
 
-double deg(double r) { return r * 180.0 / kPi; }
 double rad(double d) { return d * kPi / 180.0; }
 
 Eigen::Matrix3d rot_y(double a) {
@@ -85,6 +84,7 @@ void Lighting::check() const {
   CHANGEDET_CHECK(std::isfinite(sun_elevation_deg) && sun_elevation_deg >= 0 && sun_elevation_deg <= 90,
                   "Lighting.sun_elevation_deg must be in [0, 90], got " << sun_elevation_deg);
   CHANGEDET_CHECK(std::isfinite(ambient) && ambient >= 0 && ambient <= 1, "Lighting.ambient must be in [0, 1], got " << ambient);
+  CHANGEDET_CHECK(!shadows, "Lighting.shadows: cast shadows are not implemented yet (set shadows = false)");
 }
 
 void Options::check() const {
@@ -205,7 +205,7 @@ struct Simulator::Impl {
         const double roll = rad(o.roll_jitter_deg) * (0.7 * std::sin(2 * kPi * 0.4 * tw + pr1) + 0.3 * std::sin(2 * kPi * 1.1 * tw + pr2));
         const double dh = 0.01 * std::sin(2 * kPi * 0.8 * tw + ph);
         Pose P;
-        P.R = rot_y(yaw + 2 * std::atan(0.0) ) * rot_x(pitch) * rot_z(roll);
+        P.R = rot_y(yaw) * rot_x(pitch) * rot_z(roll);
         P.t = Eigen::Vector3d(x, world.ground_y - o.camera_height + dh, z);
         T.poses.push_back(P);
         // advance (midpoint rule)
@@ -214,7 +214,6 @@ struct Simulator::Impl {
         s += v2 * dt;
       }
     }
-    (void)deg;
   }
 
   /// Ego arc length at a world time within traversal tr (extrapolated at cruise speed).
@@ -435,7 +434,7 @@ std::vector<Task> Simulator::make_tasks(const std::vector<std::vector<std::vecto
       const Object& ob = m.world.objects[v.id];
       Eigen::Vector3d pq;
       double hq;
-      m.place(ob, tq - (qtr == 1 ? 0.0 : 0.0), pq, hq);
+      m.place(ob, tq, pq, hq);
       bool shown = false;
       for (int r : refs) {
         const double tr = m.traj[0].t[r];

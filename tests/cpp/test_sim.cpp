@@ -354,6 +354,9 @@ TEST_CASE("sim: bad options and arguments throw naming the value", "[sim]") {
   o.lighting = {sim::Lighting{}};
   o.lighting[0].gamma = 0;
   CHECK_THROWS_WITH(sim::Simulator(o), Catch::Contains("gamma"));
+  o.lighting[0].gamma = 1;
+  o.lighting[0].shadows = true;
+  CHECK_THROWS_WITH(sim::Simulator(o), Catch::Contains("shadows"));
   CHECK_THROWS_AS(sim::mode_from_string("circle"), std::invalid_argument);
   sim::Simulator s(small_options(64, 48, 3));
   CHECK_THROWS_WITH(s.render(0, 3), Catch::Contains("frame 3"));
