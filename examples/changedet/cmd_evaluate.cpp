@@ -32,13 +32,15 @@ int run(const Args& a) {
   if (a.has("config")) opt = read_options_file(a.get("config"));
   if (a.flag("no-prior")) opt.learn_motion_prior = false;
 
+  std::shared_ptr<const Vocabulary> vocabulary;
+  if (a.has("vocabulary") && !a.has("map"))
+    vocabulary = std::make_shared<const Vocabulary>(load_vocabulary_file(a.get("vocabulary"), &opt.bolcf.features));
   ChangeDetector det(opt);
   if (a.has("map")) {
     det = ChangeDetector::load(a.get("map"), a.has("config") ? std::optional<ChangeDetectorOptions>(opt) : std::nullopt);
   } else {
     const auto seq = Sequence::Open(dataset);
-    if (a.has("vocabulary"))
-      det.set_vocabulary(std::make_shared<const Vocabulary>(Vocabulary::load_file(a.get("vocabulary"))));
+    if (vocabulary) det.set_vocabulary(vocabulary);
     Progress bar("map build", seq->size());
     const MapBuildStats st = det.build_map(*seq, [&](const std::string&, std::size_t d, std::size_t) { bar.update(d); });
     bar.finish();

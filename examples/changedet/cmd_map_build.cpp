@@ -1,43 +1,55 @@
 // changedet map build --sequence DIR --out MAP [--vocabulary FILE] [--config YAML]
-// For now the localization part (BoLCF); the other components' sections join through
-// the facade later.
 #include <iostream>
 
-#include "changedet/bolcf.hpp"
+#include "changedet/changedet.hpp"
 #include "cli.hpp"
 
 namespace changedet::cli {
 namespace {
 
 int run(const Args& a) {
-  const BolcfOptions o = a.has("config") ? BolcfOptions::from_config_file(a.get("config")) : BolcfOptions{};
+  ChangeDetectorOptions opt;
+  if (a.has("config")) opt = read_options_file(a.get("config"));
+  if (a.flag("no-prior")) opt.learn_motion_prior = false;
+  // A vocabulary file carries the local-feature settings it was trained with: use them.
+  std::shared_ptr<const Vocabulary> vocabulary;
+  if (a.has("vocabulary"))
+    vocabulary = std::make_shared<const Vocabulary>(load_vocabulary_file(a.get("vocabulary"), &opt.bolcf.features));
+  ChangeDetector det(opt);
+  if (vocabulary) det.set_vocabulary(vocabulary);
   const auto seq = Sequence::Open(a.get("sequence"));
-  MapFileWriter map;
-  const BolcfBuildStats st = build_bolcf_map(*seq, o, a.get("vocabulary"), map);
-  if (!st.note.empty()) std::cerr << "map build: " << st.note << "\n";
-  Json meta = Json::object();
-  meta["frames"] = static_cast<unsigned long long>(st.frames);
-  meta["vocabulary_words"] = st.words;
-  Json params = Json::object();
-  params["bolcf"] = o.to_json();
-  if (!a.get("vocabulary").empty()) params["bolcf"]["vocabulary_file"] = a.get("vocabulary");
-  meta["parameters"] = params;
-  const std::string text = meta.dump();
-  map.add_section("meta", std::vector<std::uint8_t>(text.begin(), text.end()));
-  map.write(a.get("out"));
-  std::cout << a.get("out") << ": " << st.frames << " frames, " << st.words << " words, " << st.bytes_per_image
-            << " bytes of codes per image, extraction " << st.extract_ms / std::max<std::size_t>(1, st.frames)
-            << " ms per frame\n";
+  std::string stage;
+  std::unique_ptr<Progress> bar;
+  const MapBuildStats st = det.build_map(*seq, [&](const std::string& s, std::size_t done, std::size_t total) {
+    if (s != stage) {
+      if (bar) bar->finish();
+      stage = s;
+      bar = std::make_unique<Progress>("map build: " + s, total);
+    }
+    bar->update(done);
+  });
+  if (bar) bar->finish();
+  if (st.vocabulary_trained_on_map)
+    std::cerr << "map build: no --vocabulary given: the BoLCF vocabulary was trained on the map's own frames\n";
+  if (st.intrinsics_guessed)
+    std::cerr << "map build: no calib.txt: assumed fx = fy = " << opt.focal_guess << " x image width\n";
+  det.save(a.get("out"));
+  std::cout << a.get("out") << ": " << st.frames << " frames, " << st.keyframes << " keyframes, "
+            << st.anomaly_frames << " anomaly ego-motion frames, " << st.motion_words << " motion words, "
+            << st.vocabulary_words << " BoLCF words;";
+  for (const auto& [k, v] : st.ms) std::cout << " " << k << " " << static_cast<long>(v) << " ms";
+  std::cout << "\n";
   return 0;
 }
 
 const Register reg({"map build",
                     "builds a view-sequence map file from a sequence folder",
-                    "--sequence DIR --out MAP [--vocabulary FILE] [--config YAML]",
+                    "--sequence DIR --out MAP [--vocabulary FILE] [--config YAML] [--no-prior]",
                     {{"sequence", "DIR", "the map's images (sequence folder, KITTI, Malaga or video)", "", true},
-                     {"out", "MAP", "map file to write", "", true},
+                     {"out", "MAP", "map file to write (atomically)", "", true},
                      {"vocabulary", "FILE", "BoLCF vocabulary from `changedet vocab train` (else trained on the map)", "", false},
-                     {"config", "YAML", "options (a 'bolcf' mapping; see docs/bolcf.md)", "", false}},
+                     {"config", "YAML", "parameters with SPEC.md names (R, K, B, Tm, ...) and a 'bolcf' mapping", "", false},
+                     {"no-prior", "", "build without a motion prior (ablation)", "", false}},
                     0,
                     {},
                     run});

@@ -41,7 +41,7 @@ def main():
     o.exclusion = 60
     o.task_step = 10
     o.image_format = "jpg"
-    o.frames = int(math.ceil(args.laps * cd.sim.Simulator(o).route_length() / (o.speed / o.fps)))
+    o.frames = int(math.ceil(args.laps * cd.sim.Simulator(o).route_length / (o.speed / o.fps)))
     data = out / "dataset"
     stats = cd.sim.simulate(str(data), options=o)
     print(f"simulated {stats.frames} frames, {stats.tasks} tasks, {stats.change_boxes} change boxes")

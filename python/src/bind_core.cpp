@@ -9,6 +9,16 @@
 namespace py = pybind11;
 using namespace changedet;
 
+namespace {
+// Lets Python classes implement the motion prior interface the scorer asks of.
+class PyMotionAnomalyTest : public MotionAnomalyTest {
+ public:
+  bool is_anomalous(float xq, float yq, float xr, float yr, int image_width) const override {
+    PYBIND11_OVERRIDE_PURE(bool, MotionAnomalyTest, is_anomalous, xq, yq, xr, yr, image_width);
+  }
+};
+}  // namespace
+
 CHANGEDET_PYTHON_BINDINGS(0, core) {
   py::register_exception<IoError>(m, "IoError", PyExc_RuntimeError);
   m.def("version", &version, "The library version string (same as __version__).");
@@ -150,6 +160,14 @@ CHANGEDET_PYTHON_BINDINGS(0, core) {
              return py::bytes(reinterpret_cast<const char*>(v.data), v.size);
            })
       .def("verify_all", &MapFileReader::verify_all);
+
+  py::class_<MotionAnomalyTest, PyMotionAnomalyTest, std::shared_ptr<MotionAnomalyTest>>(
+      m, "MotionAnomalyTest",
+      "Interface of a motion prior: subclass it in Python and implement "
+      "is_anomalous(xq, yq, xr, yr, image_width) -> bool.")
+      .def(py::init<>())
+      .def("is_anomalous", &MotionAnomalyTest::is_anomalous, py::arg("xq"), py::arg("yq"), py::arg("xr"), py::arg("yr"),
+           py::arg("image_width"));
 
   m.def("read_poses_file", &read_poses_file, py::arg("path"));
   m.def("write_poses_file", &write_poses_file, py::arg("path"), py::arg("poses"));

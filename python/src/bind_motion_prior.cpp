@@ -28,15 +28,6 @@ std::vector<MotionFeature> motions_from_numpy(const py::array& a, const char* wh
   return out;
 }
 
-// Lets Python classes implement the motion prior interface (registered here or by the
-// sbow bindings, whichever runs first; both register the same class).
-class PyMotionAnomalyTest : public MotionAnomalyTest {
- public:
-  bool is_anomalous(float xq, float yq, float xr, float yr, int image_width) const override {
-    PYBIND11_OVERRIDE_PURE(bool, MotionAnomalyTest, is_anomalous, xq, yq, xr, yr, image_width);
-  }
-};
-
 py::array_t<float> motions_to_numpy(const std::vector<MotionFeature>& v) {
   py::array_t<float> a({static_cast<py::ssize_t>(v.size()), py::ssize_t(4)});
   auto r = a.mutable_unchecked<2>();
@@ -52,16 +43,6 @@ py::array_t<float> motions_to_numpy(const std::vector<MotionFeature>& v) {
 }  // namespace
 
 CHANGEDET_PYTHON_BINDINGS(10, motion_prior) {
-  if (!py::detail::get_type_info(typeid(MotionAnomalyTest))) {
-    py::class_<MotionAnomalyTest, PyMotionAnomalyTest, std::shared_ptr<MotionAnomalyTest>>(
-        m, "MotionAnomalyTest",
-        "Interface of a motion prior: subclass it in Python and implement "
-        "is_anomalous(xq, yq, xr, yr, image_width) -> bool.")
-        .def(py::init<>())
-        .def("is_anomalous", &MotionAnomalyTest::is_anomalous, py::arg("xq"), py::arg("yq"), py::arg("xr"),
-             py::arg("yr"), py::arg("image_width"));
-  }
-
   py::enum_<MotionSearch>(m, "MotionSearch", "How the clustering's 1-NN searches are done.")
       .value("KD_TREE", MotionSearch::kKdTree)
       .value("BRUTE_FORCE", MotionSearch::kBruteForce);

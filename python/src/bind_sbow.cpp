@@ -16,14 +16,6 @@ using namespace changedet::sbow;
 
 namespace {
 
-// Lets Python classes implement the motion prior interface.
-class PyMotionAnomalyTest : public MotionAnomalyTest {
- public:
-  bool is_anomalous(float xq, float yq, float xr, float yr, int image_width) const override {
-    PYBIND11_OVERRIDE_PURE(bool, MotionAnomalyTest, is_anomalous, xq, yq, xr, yr, image_width);
-  }
-};
-
 py::array_t<float> keypoints_to_numpy(const std::vector<cv::KeyPoint>& kps) {
   py::array_t<float> a({static_cast<py::ssize_t>(kps.size()), py::ssize_t(4)});
   auto r = a.mutable_unchecked<2>();
@@ -80,16 +72,6 @@ cv::Mat gray_or_bgr(const py::array& a) {
 }  // namespace
 
 CHANGEDET_PYTHON_BINDINGS(10, sbow) {
-  if (!py::detail::get_type_info(typeid(MotionAnomalyTest))) {
-    py::class_<MotionAnomalyTest, PyMotionAnomalyTest, std::shared_ptr<MotionAnomalyTest>>(
-        m, "MotionAnomalyTest",
-        "Interface of a motion prior: subclass it in Python and implement "
-        "is_anomalous(xq, yq, xr, yr, image_width) -> bool.")
-        .def(py::init<>())
-        .def("is_anomalous", &MotionAnomalyTest::is_anomalous, py::arg("xq"), py::arg("yq"), py::arg("xr"),
-             py::arg("yr"), py::arg("image_width"));
-  }
-
   py::class_<HarrisLaplaceOptions>(m, "HarrisLaplaceOptions", "Harris-Laplace parameters (defaults: docs/sbow.md).")
       .def(py::init<>())
       .def_readwrite("sigma0", &HarrisLaplaceOptions::sigma0)

@@ -51,3 +51,58 @@ def test_map_info_runtime_error_exits_1_with_one_line(cli, tmp_path):
     r = run(cli, "map", "info", str(bad))
     assert r.returncode == 1
     assert len(r.stderr.strip().splitlines()) == 1 and "bad.map" in r.stderr
+
+
+def test_pipeline_end_to_end(cli, tmp_path):
+    """simulate -> map build -> map info -> localize -> detect -> evaluate, as a user runs it."""
+    data = tmp_path / "town"
+    r = run(cli, "simulate", "--out", str(data), "--frames", "450", "--size", "320x240", "--fps", "5",
+            "--exclusion", "60", "--task-step", "10", "--seed", "3")
+    assert r.returncode == 0, r.stderr
+    tasks = json.loads((data / "tasks.json").read_text())
+    assert tasks["exclusion"] == 60 and tasks["tasks"]
+    cfg = tmp_path / "small.yaml"
+    cfg.write_text("%YAML:1.0\n---\nN: 2000\nrounds: 10\nwords: 200\nvocab: 2048\n")
+    m = tmp_path / "town.map"
+    r = run(cli, "map", "build", "--sequence", str(data), "--out", str(m), "--config", str(cfg))
+    assert r.returncode == 0, r.stderr
+    assert "trained on the map" in r.stderr
+
+    info = json.loads(run(cli, "map", "info", str(m), "--json", "-").stdout)
+    assert info["frames"] == 450 and info["keyframes"] >= 45
+    assert info["motion_words"] > 0 and info["vocabulary_words"] > 0
+    assert info["parameters"]["N"] == 2000
+    names = {s["name"] for s in info["sections"]}
+    assert {"meta", "map.frames", "egomotion.odometry", "motion_prior.vocabulary"} <= names
+
+    t0 = tasks["tasks"][0]
+    r = run(cli, "localize", "--map", str(m), "--image", str(data / t0["query"]), "--top", "5", "--json", "-")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)["results"]
+    assert len(res) == 5 and res[0]["distance"] <= res[-1]["distance"]
+
+    overlay = tmp_path / "overlay.png"
+    r = run(cli, "detect", "--map", str(m), "--tasks", str(data / "tasks.json"), "--task", "0",
+            "--json", "-", "--overlay", str(overlay))
+    assert r.returncode == 0, r.stderr
+    det = json.loads(r.stdout)
+    assert det["features"] and {"x", "y", "scale", "likelihood", "reference_frame"} <= set(det["features"][0])
+    assert all(abs(f - t0["query_frame"]) > 60 for f in det["references"])
+    assert {"localize", "extract", "score"} <= set(det["ms"])
+    assert overlay.stat().st_size > 1000
+
+    r = run(cli, "evaluate", "--dataset", str(data), "--map", str(m), "--json", "-", "--sweep-r", "1,5")
+    assert r.returncode == 0, r.stderr
+    ev = json.loads(r.stdout)
+    for key in ("tasks", "boxes", "iair", "iair_without_motion_prior", "motion_prior_better_share"):
+        assert key in ev
+    assert set(ev["localization"]) >= {"top1", "top2", "top5", "top10"}
+    assert set(ev["ms_per_query"]) >= {"localize", "extract", "score"}
+
+    # Bad input: exit 1 with one line naming the file, exit 2 for usage.
+    r = run(cli, "detect", "--map", str(tmp_path / "nope.map"), "--image", str(data / t0["query"]))
+    assert r.returncode == 1 and "nope.map" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run(cli, "detect", "--map", str(m), "--tasks", str(data / "tasks.json"), "--task", "99999")
+    assert r.returncode == 2
+    r = run(cli, "evaluate", "--dataset", str(data), "--sweep-r", "0,x")
+    assert r.returncode == 2

@@ -20,7 +20,7 @@ def loop(tmp_path_factory):
     o.task_step = 10
     o.seed = 11
     o.image_format = "jpg"
-    lap = cd.sim.Simulator(o).route_length()
+    lap = cd.sim.Simulator(o).route_length
     o.frames = int(math.ceil(1.35 * lap / (o.speed / o.fps)))
     stats = cd.sim.simulate(str(d), options=o)
     assert stats.tasks > 0
