@@ -59,7 +59,7 @@ double rotation_angle_deg(const Eigen::Matrix3d& R) {
 
 }  // namespace
 
-TEST_CASE("sim: a facade corner projects onto the rendered corner within 1 px", "[sim]") {
+TEST_CASE("a facade corner projects onto the rendered corner within 1 px", "[sim]") {
   sim::Simulator s(small_options(640, 480, 400));
   const CameraIntrinsics K = s.intrinsics();
   int checked = 0;
@@ -114,7 +114,7 @@ TEST_CASE("sim: a facade corner projects onto the rendered corner within 1 px", 
   CHECK(checked >= 5);
 }
 
-TEST_CASE("sim: KLT between adjacent frames keeps >= 300 tracks, >= 95 % consistent with the GT motion", "[sim]") {
+TEST_CASE("KLT between adjacent frames keeps >= 300 tracks, >= 95 % consistent with the GT motion", "[sim]") {
   sim::Simulator s(small_options(1024, 768, 400));  // the default camera
   const CameraIntrinsics K = s.intrinsics();
   for (int frame : {10, 200, 275}) {  // a straight, the first corner, after it
@@ -148,7 +148,7 @@ TEST_CASE("sim: KLT between adjacent frames keeps >= 300 tracks, >= 95 % consist
   }
 }
 
-TEST_CASE("sim: five-point relative pose from SIFT matches is within 0.5 deg of the GT rotation", "[sim]") {
+TEST_CASE("five-point relative pose from SIFT matches is within 0.5 deg of the GT rotation", "[sim]") {
   sim::Simulator s(small_options(640, 480, 400));
   const CameraIntrinsics K = s.intrinsics();
   cv::Mat Kc = (cv::Mat_<double>(3, 3) << K.fx, 0, K.cx, 0, K.fy, K.cy, 0, 0, 1);
@@ -185,7 +185,7 @@ TEST_CASE("sim: five-point relative pose from SIFT matches is within 0.5 deg of 
   }
 }
 
-TEST_CASE("sim: every change box is mostly covered by its object's rendered pixels (pair mode dataset)", "[sim]") {
+TEST_CASE("every change box is mostly covered by its object's rendered pixels (pair mode dataset)", "[sim]") {
   sim::Options o = small_options(320, 240, 90);
   o.mode = sim::Mode::Pair;
   o.image_format = "png";
@@ -243,7 +243,7 @@ TEST_CASE("sim: every change box is mostly covered by its object's rendered pixe
   CHECK(objects.at("query_frames").size() == 90);
 }
 
-TEST_CASE("sim: loop mode revisits places after more than 400 frames", "[sim]") {
+TEST_CASE("loop mode revisits places after more than 400 frames", "[sim]") {
   sim::Options o = small_options(64, 48, 2000);
   sim::Simulator s(o);
   CHECK(s.route_length() > 400);
@@ -273,7 +273,7 @@ TEST_CASE("sim: loop mode revisits places after more than 400 frames", "[sim]") 
   CHECK(total_turn > 300);  // a whole loop of corners (360 degrees of heading, plus jitter)
 }
 
-TEST_CASE("sim: rendering is deterministic for a seed, also across thread counts", "[sim]") {
+TEST_CASE("rendering is deterministic for a seed, also across thread counts", "[sim]") {
   sim::Options o = small_options(160, 120, 20);
   sim::Simulator a(o), b(o);
   const int threads = cv::getNumThreads();
@@ -289,7 +289,7 @@ TEST_CASE("sim: rendering is deterministic for a seed, also across thread counts
   CHECK(cv::norm(fa.image, c.render(0, 7).image, cv::NORM_L1) > 0);
 }
 
-TEST_CASE("sim: objects carry ids, classes, boxes and occlusion consistent with the id image", "[sim]") {
+TEST_CASE("objects carry ids, classes, boxes and occlusion consistent with the id image", "[sim]") {
   sim::Simulator s(small_options(320, 240, 200));
   std::set<std::string> classes;
   for (int frame = 0; frame < 200; frame += 25) {
@@ -327,7 +327,7 @@ TEST_CASE("sim: objects carry ids, classes, boxes and occlusion consistent with 
   if (p0) CHECK((*p0 - *p1).norm() < 1e-9);
 }
 
-TEST_CASE("sim: lighting differs between the traversals of pair mode", "[sim]") {
+TEST_CASE("lighting differs between the traversals of pair mode", "[sim]") {
   sim::Options o = small_options(160, 120, 5);
   o.mode = sim::Mode::Pair;
   sim::Simulator s(o);
@@ -340,7 +340,7 @@ TEST_CASE("sim: lighting differs between the traversals of pair mode", "[sim]") 
   CHECK(cv::mean(dark.render(0, 2).image)[1] < 0.75 * m0[1]);
 }
 
-TEST_CASE("sim: bad options and arguments throw naming the value", "[sim]") {
+TEST_CASE("bad options and arguments throw naming the value", "[sim]") {
   sim::Options o = small_options();
   o.frames = 0;
   CHECK_THROWS_WITH(sim::Simulator(o), Catch::Contains("frames"));
