@@ -3,19 +3,18 @@
 # simulated route: simulate -> map build -> detect (overlay) -> evaluate (JSON, plot, report).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/install-deps.sh
+bash scripts/build.sh
 BUILD=${BUILD_DIR:-build}
-cmake -S . -B "$BUILD" -DCMAKE_BUILD_TYPE=Release -DPYTHON_EXECUTABLE=/usr/bin/python3 >/dev/null
-cmake --build "$BUILD" -j2
 OUT=${DEMO_DIR:-demo}
 FRAMES=${DEMO_FRAMES:-1400}
+FPS=${DEMO_FPS:-10}
 SIZE=${DEMO_SIZE:-640x480}
 CLI="$BUILD/changedet"
 mkdir -p "$OUT"
 start=$(date +%s)
 
-echo "== 1/4 simulate a ${FRAMES}-frame route at ${SIZE} (ground truth: poses, objects, change boxes)"
-"$CLI" simulate --out "$OUT/dataset" --frames "$FRAMES" --size "$SIZE" --seed 1 --format jpg
+echo "== 1/4 simulate a ${FRAMES}-frame route at ${SIZE}, ${FPS} Hz (ground truth: poses, objects, change boxes)"
+"$CLI" simulate --out "$OUT/dataset" --frames "$FRAMES" --fps "$FPS" --size "$SIZE" --seed 1 --format jpg
 echo "== 2/4 build the view-sequence map"
 "$CLI" map build --sequence "$OUT/dataset" --out "$OUT/route.map"
 "$CLI" map info "$OUT/route.map" --json "$OUT/map_info.json"

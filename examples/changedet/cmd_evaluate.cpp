@@ -6,6 +6,7 @@
 
 #include "changedet/changedet.hpp"
 #include "cli.hpp"
+#include "options_flags.hpp"
 
 namespace changedet::cli {
 namespace {
@@ -28,8 +29,8 @@ int run(const Args& a) {
   const std::string dataset = a.get("dataset");
   const std::string tasks_file = a.has("tasks") ? a.get("tasks") : dataset + "/tasks.json";
   const eval::TaskSet tasks = eval::TaskSet::Read(tasks_file);
-  ChangeDetectorOptions opt;
-  if (a.has("config")) opt = read_options_file(a.get("config"));
+  ChangeDetectorOptions opt = options_from_args(a);
+  const bool custom = a.has("config") || a.has("set");
   if (a.flag("no-prior")) opt.learn_motion_prior = false;
 
   std::shared_ptr<const Vocabulary> vocabulary;
@@ -37,7 +38,7 @@ int run(const Args& a) {
     vocabulary = std::make_shared<const Vocabulary>(load_vocabulary_file(a.get("vocabulary"), &opt.bolcf.features));
   ChangeDetector det(opt);
   if (a.has("map")) {
-    det = ChangeDetector::load(a.get("map"), a.has("config") ? std::optional<ChangeDetectorOptions>(opt) : std::nullopt);
+    det = ChangeDetector::load(a.get("map"), custom ? std::optional<ChangeDetectorOptions>(opt) : std::nullopt);
   } else {
     const auto seq = Sequence::Open(dataset);
     if (vocabulary) det.set_vocabulary(vocabulary);
@@ -83,7 +84,8 @@ const Register reg({"evaluate",
                      {"json", "FILE", "write the results as JSON ('-' = stdout)", "", false},
                      {"map", "MAP", "use this map instead of building one from DIR", "", false},
                      {"save-map", "MAP", "save the map built from DIR", "", false},
-                     {"config", "YAML", "parameters (SPEC.md names: R, K, B, Tm, Tc, ...)", "", false},
+                     kConfigOption,
+                     kSetOption,
                      {"vocabulary", "FILE", "BoLCF vocabulary from `changedet vocab train`", "", false},
                      {"no-prior", "", "build without the motion prior", "", false},
                      {"radius", "M", "a retrieved frame within M metres of the query is correct", "10", false},

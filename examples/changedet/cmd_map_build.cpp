@@ -3,13 +3,13 @@
 
 #include "changedet/changedet.hpp"
 #include "cli.hpp"
+#include "options_flags.hpp"
 
 namespace changedet::cli {
 namespace {
 
 int run(const Args& a) {
-  ChangeDetectorOptions opt;
-  if (a.has("config")) opt = read_options_file(a.get("config"));
+  ChangeDetectorOptions opt = options_from_args(a);
   if (a.flag("no-prior")) opt.learn_motion_prior = false;
   // A vocabulary file carries the local-feature settings it was trained with: use them.
   std::shared_ptr<const Vocabulary> vocabulary;
@@ -44,11 +44,12 @@ int run(const Args& a) {
 
 const Register reg({"map build",
                     "builds a view-sequence map file from a sequence folder",
-                    "--sequence DIR --out MAP [--vocabulary FILE] [--config YAML] [--no-prior]",
+                    "--sequence DIR --out MAP [--vocabulary FILE] [--config YAML] [--set KEY=VALUE,...] [--no-prior]",
                     {{"sequence", "DIR", "the map's images (sequence folder, KITTI, Malaga or video)", "", true},
                      {"out", "MAP", "map file to write (atomically)", "", true},
                      {"vocabulary", "FILE", "BoLCF vocabulary from `changedet vocab train` (else trained on the map)", "", false},
-                     {"config", "YAML", "parameters with SPEC.md names (R, K, B, Tm, ...) and a 'bolcf' mapping", "", false},
+                     kConfigOption,
+                     kSetOption,
                      {"no-prior", "", "build without a motion prior (ablation)", "", false}},
                     0,
                     {},

@@ -20,6 +20,7 @@
 #include <memory>
 #include <optional>
 #include <set>
+#include <sstream>
 #include <string>
 #include <type_traits>
 #include <vector>
@@ -86,11 +87,58 @@ struct ChangeDetectorOptions {
   }
 };
 
-/// Reads options from a YAML (or JSON/XML) file through cv::FileStorage. Keys are SPEC.md's
-/// names: R, K, B, Tm, Tc, L, N, rounds, words, vocab, keyframe_step, keyframe_mode
+/// Sets one parameter by its SPEC.md name from text (what `--set KEY=VALUE` and the YAML
+/// reader use): R, K, B, Tm, Tc, L, N, rounds, words, vocab, keyframe_step, keyframe_mode
 /// ("every_n" | "track_survival"), motion_prior (0/1), skip_prior_on_anomaly_keyframes (0/1),
-/// projection_seed, bolcf_image_width, and a `bolcf` mapping (docs/bolcf.md). Unknown keys
-/// are an error (typos must not pass silently).
+/// projection_seed, bolcf_image_width. Throws std::invalid_argument naming the key or value.
+inline void set_option(ChangeDetectorOptions& o, const std::string& key, const std::string& value) {
+  const auto number = [&]() {
+    char* end = nullptr;
+    const double v = std::strtod(value.c_str(), &end);
+    CHANGEDET_CHECK(!value.empty() && *end == '\0' && std::isfinite(v),
+                    "option '" << key << "': expected a number, got '" << value << "'");
+    return v;
+  };
+  const auto integer = [&]() {
+    const double v = number();
+    CHANGEDET_CHECK(std::floor(v) == v && std::fabs(v) < 2e9, "option '" << key << "': expected an integer, got '" << value << "'");
+    return static_cast<int>(v);
+  };
+  const auto flag = [&]() {
+    const int v = integer();
+    CHANGEDET_CHECK(v == 0 || v == 1, "option '" << key << "': expected 0 or 1, got '" << value << "'");
+    return v == 1;
+  };
+  if (key == "R") o.localization.top_r = integer();
+  else if (key == "K") o.scorer.k = integer();
+  else if (key == "B") o.bits = integer();
+  else if (key == "Tm") o.motion_prior.tm = number();
+  else if (key == "Tc") o.egomotion.curvature_threshold_deg = number();
+  else if (key == "L") o.egomotion.curvature_window = integer();
+  else if (key == "N") o.motion_prior.database_size = integer();
+  else if (key == "rounds") o.motion_prior.rounds = integer();
+  else if (key == "words") o.motion_prior.words = integer();
+  else if (key == "vocab") o.bolcf.vocabulary.words = integer();
+  else if (key == "keyframe_step") o.egomotion.keyframe_step = integer();
+  else if (key == "bolcf_image_width") o.bolcf.features.image_width = integer();
+  else if (key == "projection_seed") {
+    const double v = number();
+    CHANGEDET_CHECK(v >= 0 && std::floor(v) == v, "option 'projection_seed': expected a non-negative integer");
+    o.projection_seed = static_cast<std::uint64_t>(v);
+  } else if (key == "motion_prior") o.learn_motion_prior = o.scorer.use_motion_prior = flag();
+  else if (key == "skip_prior_on_anomaly_keyframes") o.scorer.skip_prior_on_anomaly_keyframes = flag();
+  else if (key == "keyframe_mode") {
+    CHANGEDET_CHECK(value == "every_n" || value == "track_survival",
+                    "option 'keyframe_mode': expected every_n or track_survival, got '" << value << "'");
+    o.egomotion.keyframe_mode = value == "every_n" ? KeyframeMode::EveryN : KeyframeMode::TrackSurvival;
+  } else {
+    CHANGEDET_CHECK(false, "unknown option '" << key << "'");
+  }
+}
+
+/// Reads options from a YAML (or JSON/XML) file through cv::FileStorage: the keys of
+/// set_option, plus a `bolcf` mapping (docs/bolcf.md). Unknown keys are an error (typos
+/// must not pass silently); errors are IoError naming the file.
 inline ChangeDetectorOptions read_options_file(const std::string& path, ChangeDetectorOptions o = {}) {
   cv::FileStorage fs;
   try {
@@ -100,61 +148,26 @@ inline ChangeDetectorOptions read_options_file(const std::string& path, ChangeDe
   }
   CHANGEDET_IO_CHECK(fs.isOpened(), path << ": cannot open options file");
   const cv::FileNode root = fs.root();
-  const std::set<std::string> known = {"R", "K", "B", "Tm", "Tc", "L", "N", "rounds", "words", "vocab",
-                                        "keyframe_step", "keyframe_mode", "motion_prior",
-                                        "skip_prior_on_anomaly_keyframes", "projection_seed", "bolcf_image_width", "bolcf"};
-  for (const auto& key : root.keys())
-    CHANGEDET_IO_CHECK(known.count(key), path << ": unknown option '" << key << "'");
-  if (!root["bolcf"].empty()) {
-    // A 'bolcf' mapping holds the localization options (docs/bolcf.md).
-    try {
-      o.bolcf = BolcfOptions::from_config_file(path);
-    } catch (const std::invalid_argument& e) {
-      throw IoError(e.what());
-    }
-  }
-  const auto num = [&](const char* key, auto& field) {
-    const cv::FileNode n = root[key];
-    if (n.empty()) return;
-    CHANGEDET_IO_CHECK(n.isInt() || n.isReal(), path << ": option '" << key << "' must be a number");
-    const double v = static_cast<double>(n);
-    CHANGEDET_IO_CHECK(std::isfinite(v), path << ": option '" << key << "' is not finite");
-    using T = std::decay_t<decltype(field)>;
-    if constexpr (std::is_integral_v<T>) {
-      CHANGEDET_IO_CHECK(std::floor(v) == v && std::fabs(v) < 2e9, path << ": option '" << key << "' must be an integer");
-      field = static_cast<T>(v);
-    } else {
-      field = static_cast<T>(v);
-    }
-  };
-  num("R", o.localization.top_r);
-  num("K", o.scorer.k);
-  num("B", o.bits);
-  num("Tm", o.motion_prior.tm);
-  num("Tc", o.egomotion.curvature_threshold_deg);
-  num("L", o.egomotion.curvature_window);
-  num("N", o.motion_prior.database_size);
-  num("rounds", o.motion_prior.rounds);
-  num("words", o.motion_prior.words);
-  num("vocab", o.bolcf.vocabulary.words);
-  num("keyframe_step", o.egomotion.keyframe_step);
-  num("bolcf_image_width", o.bolcf.features.image_width);
-  double seed = -1;
-  num("projection_seed", seed);
-  if (seed >= 0) o.projection_seed = static_cast<std::uint64_t>(seed);
-  int flag = -1;
-  num("motion_prior", flag);
-  if (flag >= 0) o.learn_motion_prior = o.scorer.use_motion_prior = flag != 0;
-  flag = -1;
-  num("skip_prior_on_anomaly_keyframes", flag);
-  if (flag >= 0) o.scorer.skip_prior_on_anomaly_keyframes = flag != 0;
-  if (!root["keyframe_mode"].empty()) {
-    const std::string m = static_cast<std::string>(root["keyframe_mode"]);
-    CHANGEDET_IO_CHECK(m == "every_n" || m == "track_survival",
-                       path << ": keyframe_mode must be every_n or track_survival, got '" << m << "'");
-    o.egomotion.keyframe_mode = m == "every_n" ? KeyframeMode::EveryN : KeyframeMode::TrackSurvival;
-  }
   try {
+    if (!root["bolcf"].empty()) o.bolcf = BolcfOptions::from_config_file(path);
+    for (const auto& key : root.keys()) {
+      if (key == "bolcf") continue;
+      const cv::FileNode n = root[key];
+      std::string value;
+      if (n.isInt()) {
+        value = std::to_string(static_cast<int>(n));
+      } else if (n.isReal()) {
+        std::ostringstream os;
+        os.precision(17);
+        os << static_cast<double>(n);
+        value = os.str();
+      } else if (n.isString()) {
+        value = static_cast<std::string>(n);
+      } else {
+        throw std::invalid_argument("option '" + key + "' must be a number or a string");
+      }
+      set_option(o, key, value);
+    }
     o.check();
   } catch (const std::invalid_argument& e) {
     throw IoError(path + ": " + e.what());
@@ -231,34 +244,12 @@ class ChangeDetector {
     Timer t;
     const cv::Mat first = sequence.load_image(0, cv::IMREAD_GRAYSCALE);
     image_size_ = first.size();
-    CameraIntrinsics camera;
-    if (sequence.intrinsics() && sequence.intrinsics()->valid()) {
-      camera = *sequence.intrinsics();
-    } else {
-      const double f = options_.focal_guess * first.cols;
-      camera = CameraIntrinsics(f, f, (first.cols - 1) / 2.0, (first.rows - 1) / 2.0, first.cols, first.rows);
-      st.intrinsics_guessed = true;
-    }
-    VisualOdometry vo(camera, options_.egomotion);
+    VisualOdometry vo(camera_for(sequence, first, &st.intrinsics_guessed), options_.egomotion);
     const std::vector<OdometryFrame> odo = vo.run(sequence);
     st.ms["odometry"] = t.lap();
     report(progress, "odometry", sequence.size(), sequence.size());
-    odometry_ = odo;
-    for (std::size_t i = 0; i < sequence.size(); ++i) {
-      const Frame& f = sequence.frame(i);
-      MapFrame m;
-      m.index = static_cast<int>(i);
-      m.timestamp = f.timestamp;
-      m.image_path = f.image_path;
-      m.pose = f.pose;
-      m.keyframe = odo[i].keyframe;
-      m.anomaly = odo[i].anomaly;
-      m.curvature_deg = odo[i].curvature_deg;
-      frames_.push_back(m);
-      if (m.keyframe) ++st.keyframes;
-      if (m.anomaly) ++st.anomaly_frames;
-      if (odo[i].status != OdometryStatus::Ok && odo[i].status != OdometryStatus::FirstFrame) ++st.odometry_failures;
-    }
+    odometry_.clear();
+    append_frames(sequence, 0, odo, st);
 
     // 2. Motion prior from the tracks (skipping anomaly ego-motion frames).
     if (options_.learn_motion_prior && !prior_given_) {
@@ -319,30 +310,10 @@ class ChangeDetector {
                                                                            << " differs from the map's "
                                                                            << image_size_.width << "x"
                                                                            << image_size_.height);
-    CameraIntrinsics camera = sequence.intrinsics() && sequence.intrinsics()->valid()
-                                  ? *sequence.intrinsics()
-                                  : CameraIntrinsics(options_.focal_guess * img0.cols, options_.focal_guess * img0.cols,
-                                                     (img0.cols - 1) / 2.0, (img0.rows - 1) / 2.0);
-    VisualOdometry vo(camera, options_.egomotion);
+    VisualOdometry vo(camera_for(sequence, img0, &st.intrinsics_guessed), options_.egomotion);
     const std::vector<OdometryFrame> odo = vo.run(sequence, first, n);
     const int base = static_cast<int>(frames_.size());
-    for (std::size_t k = 0; k < n; ++k) {
-      const Frame& f = sequence.frame(first + k);
-      MapFrame m;
-      m.index = base + static_cast<int>(k);
-      m.timestamp = f.timestamp;
-      m.image_path = f.image_path;
-      m.pose = f.pose;
-      m.keyframe = odo[k].keyframe;
-      m.anomaly = odo[k].anomaly;
-      m.curvature_deg = odo[k].curvature_deg;
-      frames_.push_back(m);
-      OdometryFrame o = odo[k];
-      o.index = m.index;
-      odometry_.push_back(o);
-      if (m.keyframe) ++st.keyframes;
-      if (m.anomaly) ++st.anomaly_frames;
-    }
+    append_frames(sequence, first, odo, st);
     st.ms["odometry"] = t.lap();
     for (std::size_t k = 0; k < n; ++k) {
       report(progress, "localization index", k, n);
@@ -593,6 +564,38 @@ class ChangeDetector {
 
   static bool allowed(int frame, const DetectOptions& o) {
     return !(o.exclude_frame >= 0 && o.exclusion > 0 && std::abs(frame - o.exclude_frame) <= o.exclusion);
+  }
+
+  // The sequence's camera, or the documented guess (fx = fy = focal_guess * width).
+  CameraIntrinsics camera_for(const Sequence& sequence, const cv::Mat& image, bool* guessed) const {
+    if (sequence.intrinsics() && sequence.intrinsics()->valid()) return *sequence.intrinsics();
+    *guessed = true;
+    const double f = options_.focal_guess * image.cols;
+    return CameraIntrinsics(f, f, (image.cols - 1) / 2.0, (image.rows - 1) / 2.0, image.cols, image.rows);
+  }
+
+  // Appends frames [first, first + odo.size()) of `sequence` with their odometry as the
+  // next map frames (indices continue from size()).
+  void append_frames(const Sequence& sequence, std::size_t first, const std::vector<OdometryFrame>& odo,
+                     MapBuildStats& st) {
+    for (std::size_t k = 0; k < odo.size(); ++k) {
+      const Frame& f = sequence.frame(first + k);
+      MapFrame m;
+      m.index = static_cast<int>(frames_.size());
+      m.timestamp = f.timestamp;
+      m.image_path = f.image_path;
+      m.pose = f.pose;
+      m.keyframe = odo[k].keyframe;
+      m.anomaly = odo[k].anomaly;
+      m.curvature_deg = odo[k].curvature_deg;
+      OdometryFrame o = odo[k];
+      o.index = m.index;
+      odometry_.push_back(o);
+      frames_.push_back(std::move(m));
+      if (odo[k].keyframe) ++st.keyframes;
+      if (odo[k].anomaly) ++st.anomaly_frames;
+      if (odo[k].status != OdometryStatus::Ok && odo[k].status != OdometryStatus::FirstFrame) ++st.odometry_failures;
+    }
   }
 
   sbow::ExtractorOptions sbow_extractor_options() const {

@@ -192,6 +192,15 @@ std::unique_ptr<Sequence> Sequence::Open(const std::string& path) {
 }
 
 // ---------------------------------------------------------------------------------------
+// Image files
+
+const Frame& ImageFileSequence::frame(std::size_t i) const { return frame_at(frames_, i, dir_); }
+
+cv::Mat ImageFileSequence::load_image(std::size_t i, int flags) const {
+  return imread_checked(frame(i).image_path, flags);
+}
+
+// ---------------------------------------------------------------------------------------
 // Sequence folder
 
 bool SequenceFolder::Detect(const std::string& dir) {
@@ -199,7 +208,7 @@ bool SequenceFolder::Detect(const std::string& dir) {
   return fs::is_directory(fs::path(dir) / "images", ec);
 }
 
-SequenceFolder::SequenceFolder(const std::string& dir) : dir_(dir) {
+SequenceFolder::SequenceFolder(const std::string& dir) : ImageFileSequence(dir) {
   const fs::path root(dir);
   std::error_code ec;
   CHANGEDET_IO_CHECK(fs::is_directory(root / "images", ec), dir << ": no images/ folder");
@@ -215,11 +224,6 @@ SequenceFolder::SequenceFolder(const std::string& dir) : dir_(dir) {
   intrinsics_ = with_image_size(read_calib((root / "calib.txt").string()), frames_);
 }
 
-const Frame& SequenceFolder::frame(std::size_t i) const { return frame_at(frames_, i, dir_); }
-
-cv::Mat SequenceFolder::load_image(std::size_t i, int flags) const {
-  return imread_checked(frame(i).image_path, flags);
-}
 
 // ---------------------------------------------------------------------------------------
 // KITTI
@@ -230,7 +234,7 @@ bool KittiSequence::Detect(const std::string& dir) {
   return fs::is_directory(r / "image_0", ec) || fs::is_directory(r / "image_l", ec);
 }
 
-KittiSequence::KittiSequence(const std::string& dir) : dir_(dir) {
+KittiSequence::KittiSequence(const std::string& dir) : ImageFileSequence(dir) {
   const fs::path root(dir);
   std::error_code ec;
   fs::path images = root / "image_0";
@@ -254,11 +258,6 @@ KittiSequence::KittiSequence(const std::string& dir) : dir_(dir) {
   intrinsics_ = with_image_size(read_calib((root / "calib.txt").string()), frames_);
 }
 
-const Frame& KittiSequence::frame(std::size_t i) const { return frame_at(frames_, i, dir_); }
-
-cv::Mat KittiSequence::load_image(std::size_t i, int flags) const {
-  return imread_checked(frame(i).image_path, flags);
-}
 
 // ---------------------------------------------------------------------------------------
 // Malaga Urban
@@ -296,7 +295,7 @@ std::vector<std::pair<double, std::string>> malaga_images(const fs::path& root) 
 
 bool MalagaSequence::Detect(const std::string& dir) { return !malaga_images(dir).empty(); }
 
-MalagaSequence::MalagaSequence(const std::string& dir) : dir_(dir) {
+MalagaSequence::MalagaSequence(const std::string& dir) : ImageFileSequence(dir) {
   const auto images = malaga_images(dir);
   CHANGEDET_IO_CHECK(!images.empty(), dir << ": no img_CAMERA1_<time>_left.jpg images");
   for (std::size_t i = 0; i < images.size(); ++i) {
@@ -356,11 +355,6 @@ MalagaSequence::MalagaSequence(const std::string& dir) : dir_(dir) {
   }
 }
 
-const Frame& MalagaSequence::frame(std::size_t i) const { return frame_at(frames_, i, dir_); }
-
-cv::Mat MalagaSequence::load_image(std::size_t i, int flags) const {
-  return imread_checked(frame(i).image_path, flags);
-}
 
 // ---------------------------------------------------------------------------------------
 // Video

@@ -106,3 +106,14 @@ def test_pipeline_end_to_end(cli, tmp_path):
     assert r.returncode == 2
     r = run(cli, "evaluate", "--dataset", str(data), "--sweep-r", "0,x")
     assert r.returncode == 2
+    for bad in ("R=0", "Q=1", "B=abc", "R"):
+        r = run(cli, "map", "build", "--sequence", str(data), "--out", str(tmp_path / "x.map"), "--set", bad)
+        assert r.returncode == 2 and "--set" in r.stderr, bad
+    assert not (tmp_path / "x.map").exists()
+    # Flags override the file: the map records what was used.
+    r = run(cli, "map", "build", "--sequence", str(data), "--out", str(tmp_path / "k.map"), "--config", str(cfg),
+            "--set", "keyframe_step=15,B=64")
+    assert r.returncode == 0, r.stderr
+    info = json.loads(run(cli, "map", "info", str(tmp_path / "k.map"), "--json", "-").stdout)
+    assert info["parameters"]["B"] == 64 and info["parameters"]["keyframe_step"] == 15
+    assert info["keyframes"] == 30  # 450 frames, every 15th

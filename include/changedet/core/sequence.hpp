@@ -39,65 +39,49 @@ class Sequence {
   double path_length() const;
 };
 
-/// INTERFACES.md sequence folder: images/*.png|jpg, optional poses.txt and calib.txt.
-class SequenceFolder : public Sequence {
+/// A sequence of image files on disk (the base of the folder, KITTI and Malaga readers):
+/// the frame list is kept, images are read on demand.
+class ImageFileSequence : public Sequence {
  public:
-  explicit SequenceFolder(const std::string& dir);
-  std::string kind() const override { return "folder"; }
   const std::string& path() const override { return dir_; }
   std::size_t size() const override { return frames_.size(); }
   const Frame& frame(std::size_t i) const override;
   std::optional<CameraIntrinsics> intrinsics() const override { return intrinsics_; }
   cv::Mat load_image(std::size_t i, int imread_flags = 1) const override;
 
-  static bool Detect(const std::string& dir);
-
- private:
+ protected:
+  explicit ImageFileSequence(std::string dir) : dir_(std::move(dir)) {}
   std::string dir_;
   std::vector<Frame> frames_;
   std::optional<CameraIntrinsics> intrinsics_;
 };
 
+/// INTERFACES.md sequence folder: images/*.png|jpg, optional poses.txt and calib.txt.
+class SequenceFolder : public ImageFileSequence {
+ public:
+  explicit SequenceFolder(const std::string& dir);
+  std::string kind() const override { return "folder"; }
+  static bool Detect(const std::string& dir);
+};
+
 /// KITTI odometry layout: image_0/ (or image_l/), poses.txt, calib.txt with P0 (with or
 /// without the "P0:" prefix), times.txt when present.
-class KittiSequence : public Sequence {
+class KittiSequence : public ImageFileSequence {
  public:
   explicit KittiSequence(const std::string& dir);
   std::string kind() const override { return "kitti"; }
-  const std::string& path() const override { return dir_; }
-  std::size_t size() const override { return frames_.size(); }
-  const Frame& frame(std::size_t i) const override;
-  std::optional<CameraIntrinsics> intrinsics() const override { return intrinsics_; }
-  cv::Mat load_image(std::size_t i, int imread_flags = 1) const override;
-
   static bool Detect(const std::string& dir);
-
- private:
-  std::string dir_;
-  std::vector<Frame> frames_;
-  std::optional<CameraIntrinsics> intrinsics_;
 };
 
 /// Malaga Urban extract: rectified left images img_CAMERA1_<time>_left.jpg (in the folder
 /// or a *_Images sub-folder) and, when present, the *_GPS.txt file, whose local X/Y/Z
 /// positions (interpolated at each image's time stamp, heading from the track direction)
 /// become the frame poses. Intrinsics: the dataset's rectified 1024x768 camera.
-class MalagaSequence : public Sequence {
+class MalagaSequence : public ImageFileSequence {
  public:
   explicit MalagaSequence(const std::string& dir);
   std::string kind() const override { return "malaga"; }
-  const std::string& path() const override { return dir_; }
-  std::size_t size() const override { return frames_.size(); }
-  const Frame& frame(std::size_t i) const override;
-  std::optional<CameraIntrinsics> intrinsics() const override { return intrinsics_; }
-  cv::Mat load_image(std::size_t i, int imread_flags = 1) const override;
-
   static bool Detect(const std::string& dir);
-
- private:
-  std::string dir_;
-  std::vector<Frame> frames_;
-  std::optional<CameraIntrinsics> intrinsics_;
 };
 
 /// A video file read through cv::VideoCapture; frames are decoded on demand
