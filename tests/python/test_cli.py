@@ -117,3 +117,17 @@ def test_pipeline_end_to_end(cli, tmp_path):
     info = json.loads(run(cli, "map", "info", str(tmp_path / "k.map"), "--json", "-").stdout)
     assert info["parameters"]["B"] == 64 and info["parameters"]["keyframe_step"] == 15
     assert info["keyframes"] == 30  # 450 frames, every 15th
+
+
+def test_bench_quick_rows(cli):
+    """Every benchmark runs (small sizes) and reports INTERFACES.md's keys."""
+    r = run(cli, "bench", "--quick", "--json", "-")
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(r.stdout)["rows"]
+    names = {row["name"] for row in rows}
+    assert {"egomotion", "motion_clustering", "bolcf_query", "harris_laplace", "hamming_knn"} <= names
+    for row in rows:
+        assert {"name", "ms", "baseline", "baseline_ms", "ratio"} <= set(row)
+        assert row["ms"] > 0 and row["baseline_ms"] > 0
+        assert abs(row["ratio"] - row["baseline_ms"] / row["ms"]) < 1e-6 * max(1.0, row["ratio"])
+    assert run(cli, "bench", "--only", "nope").returncode == 2
