@@ -26,18 +26,11 @@ double ms_since(Clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
 }
 
-std::string sbow_shared_data_dir() {
-  if (const char* e = std::getenv("CHANGEDET_SHARED_DATA_DIR")) return e;
-  std::error_code ec;
-  const auto exe = std::filesystem::read_symlink("/proc/self/exe", ec);
-  if (!ec) return (exe.parent_path().parent_path() / ".." / "shared" / "data").lexically_normal().string();
-  return "../shared/data";
-}
 
 // Gray frames at 1024x768: Gardens Point day queries, else opencv-doc's graf1, else noise.
 std::vector<cv::Mat> bench_frames(int n, std::string& source) {
   std::vector<cv::Mat> out;
-  const std::string gp = sbow_shared_data_dir() + "/gardenspoint-mini/query";
+  const std::string gp = shared_data_dir() + "/gardenspoint-mini/query";
   for (int i = 0; i < n; ++i) {
     cv::Mat g = cv::imread(gp + "/" + std::to_string(i) + ".jpg", cv::IMREAD_GRAYSCALE);
     if (g.empty()) break;
@@ -114,7 +107,7 @@ struct KnnData {
 
 KnnData knn_data(bool quick) {
   KnnData d;
-  const std::string gp = sbow_shared_data_dir() + "/gardenspoint-mini";
+  const std::string gp = shared_data_dir() + "/gardenspoint-mini";
   const sbow::FeatureExtractor ex;  // B = 128
   const int n_ref = quick ? 2 : 10;
   d.references = sbow::BinaryCodes(128, 0);

@@ -62,6 +62,10 @@ const std::map<std::string, Command>& commands();
 Args parse(const Command& cmd, const std::vector<std::string>& argv);
 std::string help_text(const Command& cmd);
 
+/// Where the real test data lives for the benchmarks: $CHANGEDET_SHARED_DATA_DIR, else
+/// <tree>/../shared/data seen from the program (<tree>/build*/changedet).
+std::string shared_data_dir();
+
 /// Progress bar on stderr; silent when stderr is not a terminal.
 class Progress {
  public:

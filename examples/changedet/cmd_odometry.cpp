@@ -209,14 +209,6 @@ const Register reg({"odometry",
 
 // ---- bench: tracking + VO at 1024x768 ---------------------------------------------------
 
-std::string shared_data_dir() {
-  if (const char* e = std::getenv("CHANGEDET_SHARED_DATA_DIR")) return e;
-  // Beside the source tree: <tree>/build*/changedet -> <tree>/../shared/data.
-  std::error_code ec;
-  const auto exe = std::filesystem::read_symlink("/proc/self/exe", ec);
-  if (!ec) return (exe.parent_path().parent_path() / ".." / "shared" / "data").lexically_normal().string();
-  return "../shared/data";
-}
 
 struct BenchData {
   std::vector<cv::Mat> frames;

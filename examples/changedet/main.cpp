@@ -5,6 +5,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <iostream>
 #include <unistd.h>
 
@@ -112,6 +113,14 @@ std::string help_text(const Command& cmd) {
   }
   s += "  --help                   this text\n";
   return s;
+}
+
+std::string shared_data_dir() {
+  if (const char* e = std::getenv("CHANGEDET_SHARED_DATA_DIR")) return e;
+  std::error_code ec;
+  const auto exe = std::filesystem::read_symlink("/proc/self/exe", ec);
+  if (!ec) return (exe.parent_path().parent_path() / ".." / "shared" / "data").lexically_normal().string();
+  return "../shared/data";
 }
 
 Progress::Progress(std::string label, std::size_t total)
