@@ -72,9 +72,7 @@ int run(const Args& a) {
     loc.push_back(j);
   }
   out["localization"] = loc;
-  Json ms = Json::object();
-  for (const auto& [k, v] : r.ms) ms[k] = v;
-  out["ms"] = ms;
+  out["ms"] = timings_json(r.ms);
 
   if (a.has("overlay")) sbow::write_overlay_png(a.get("overlay"), img, r.features, gt_boxes);
   if (a.has("json")) out.write_file(a.get("json"));

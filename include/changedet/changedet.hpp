@@ -401,6 +401,15 @@ class ChangeDetector {
     for (int f : references) loaded.push_back(keyframe_features(f));
     std::vector<const sbow::ImageFeatures*> refs;
     for (const auto& l : loaded) refs.push_back(&l);
+    return score_loaded(query, refs, use_motion_prior, stats);
+  }
+
+  /// The same with reference keyframe features already loaded (keyframe_features), so a
+  /// caller scoring one query several ways reads each keyframe once.
+  std::vector<sbow::FeatureScore> score_loaded(const sbow::ImageFeatures& query,
+                                               const std::vector<const sbow::ImageFeatures*>& refs,
+                                               bool use_motion_prior, sbow::ScoreStats* stats = nullptr) const {
+    require_map("score");
     sbow::ScorerOptions so = options_.scorer;
     so.use_motion_prior = so.use_motion_prior && use_motion_prior && prior_ != nullptr;
     return sbow::score(query, refs, so.use_motion_prior ? prior_.get() : nullptr, so, stats);
@@ -649,6 +658,13 @@ class ChangeDetector {
 
 // ---- the paper's evaluation protocol ---------------------------------------------------
 
+/// Per-stage timings ({stage: ms}) as a JSON object.
+inline Json timings_json(const std::map<std::string, double>& ms) {
+  Json j = Json::object();
+  for (const auto& [k, v] : ms) j[k] = v;
+  return j;
+}
+
 struct EvaluationOptions {
   double radius_m = 10;       ///< a retrieved frame within this distance of the query is correct
   int max_tasks = 0;          ///< 0 = all
@@ -698,9 +714,7 @@ struct EvaluationReport {
     loc["top10"] = localization.top10;
     loc["median_top1_error_m"] = localization.median_top1_error_m;
     j["localization"] = loc;
-    Json ms = Json::object();
-    for (const auto& [k, v] : ms_per_query) ms[k] = v;
-    j["ms_per_query"] = ms;
+    j["ms_per_query"] = timings_json(ms_per_query);
     Json sweep = Json::array();
     for (const auto& [r, v] : iair_vs_r) {
       Json o = Json::object();
@@ -779,9 +793,21 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
         auto t2 = std::chrono::steady_clock::now();
         std::vector<QueryResult> top(loc.begin(), loc.begin() + std::min<std::size_t>(loc.size(), top_r));
         const std::vector<int> refs = detector.references_for(top, d);
-        const auto s_with = detector.score_against(q, refs, true);
+        // Each reference keyframe is read once for all the ways this query is scored.
+        std::map<int, sbow::ImageFeatures> cache;
+        const auto loaded = [&](const std::vector<int>& frames) {
+          std::vector<const sbow::ImageFeatures*> out;
+          for (int f : frames) {
+            auto it = cache.find(f);
+            if (it == cache.end()) it = cache.emplace(f, detector.keyframe_features(f)).first;
+            out.push_back(&it->second);
+          }
+          return out;
+        };
+        const auto ref_features = loaded(refs);
+        const auto s_with = detector.score_loaded(q, ref_features, true);
         auto t3 = std::chrono::steady_clock::now();
-        const auto s_without = detector.score_against(q, refs, false);
+        const auto s_without = detector.score_loaded(q, ref_features, false);
         const auto to_eval = [](const std::vector<sbow::FeatureScore>& s) {
           std::vector<eval::ScoredFeature> out;
           out.reserve(s.size());
@@ -792,7 +818,7 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
         without[ti] = to_eval(s_without);
         for (std::size_t k = 0; k < options.sweep_r.size(); ++k) {
           std::vector<QueryResult> sub(loc.begin(), loc.begin() + std::min<std::size_t>(loc.size(), options.sweep_r[k]));
-          by_r[k][ti] = to_eval(detector.score_against(q, detector.references_for(sub, d), true));
+          by_r[k][ti] = to_eval(detector.score_loaded(q, loaded(detector.references_for(sub, d)), true));
         }
         for (const auto& l : top) ranked[ti].push_back(l.frame);
         TaskOutcome& o = outcomes[ti];
