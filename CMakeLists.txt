@@ -17,6 +17,9 @@ option(CHANGEDET_BUILD_PYTHON "Build the pybind11 module" ON)
 option(CHANGEDET_BUILD_TESTS "Build the tests" ON)
 option(CHANGEDET_NATIVE "Tune for this machine (-march=native)" OFF)
 set(CHANGEDET_SANITIZE "" CACHE STRING "Sanitizers, e.g. address,undefined or thread")
+# libFuzzer targets of tests/fuzz (docs/reliability_fuzzing.md): needs clang; every target of
+# the tree is then built with coverage instrumentation, ASan and UBSan.
+option(CHANGEDET_BUILD_FUZZERS "Build the libFuzzer targets (clang)" OFF)
 
 list(APPEND CMAKE_MODULE_PATH ${PROJECT_SOURCE_DIR}/cmake)
 include(GNUInstallDirs)
@@ -39,6 +42,17 @@ endif()
 if(CHANGEDET_SANITIZE)
   add_compile_options(-fsanitize=${CHANGEDET_SANITIZE} -fno-omit-frame-pointer -fno-sanitize-recover=all)
   add_link_options(-fsanitize=${CHANGEDET_SANITIZE})
+endif()
+if(CHANGEDET_BUILD_FUZZERS)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    message(FATAL_ERROR "CHANGEDET_BUILD_FUZZERS needs clang (-DCMAKE_CXX_COMPILER=clang++), "
+                        "this tree uses ${CMAKE_CXX_COMPILER_ID}")
+  endif()
+  if(CHANGEDET_SANITIZE)
+    message(FATAL_ERROR "CHANGEDET_BUILD_FUZZERS sets its own sanitizers; leave CHANGEDET_SANITIZE empty")
+  endif()
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all)
+  add_link_options(-fsanitize=address,undefined)
 endif()
 
 set(CHANGEDET_SHARED_DATA_DIR "${PROJECT_SOURCE_DIR}/../shared/data" CACHE PATH "Real test data (skipped when absent)")
@@ -63,6 +77,11 @@ if(CHANGEDET_BUILD_PYTHON)
 endif()
 if(CHANGEDET_BUILD_TESTS)
   add_subdirectory(tests)
+endif()
+# Fuzz targets: libFuzzer programs (CHANGEDET_BUILD_FUZZERS) or, in an ordinary test build,
+# the same targets replaying their corpus and regression files as ctest tests.
+if(CHANGEDET_BUILD_FUZZERS OR CHANGEDET_BUILD_TESTS)
+  add_subdirectory(tests/fuzz)
 endif()
 
 # ---- install + exported package -------------------------------------------------------

@@ -1,0 +1,262 @@
+// Writes the seed corpus of every fuzz target: `fuzz_make_corpus OUT_DIR` makes
+// OUT_DIR/<target>/ with valid inputs made by the project itself:
+//   map_file      a small simulated map, a vocabulary file, an empty map
+//   map_sections  that map's sections as a section list (fuzz::make_section_list), whole
+//   map_load      and one section at a time
+//   json          the map's meta and extractor JSON, tasks.json, objects.json (excerpt)
+//   tasks         tasks.json files written by eval::TaskSet::write
+//   sequence      the simulated dataset's text files as folder, KITTI and Malaga layouts
+//   options       options files written by cv::FileStorage (YAML, JSON, XML)
+// Deterministic: the same files on every run. Takes a few seconds (simulates 24 frames
+// of 160x120 and builds a map with small vocabularies).
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iomanip>
+#include <sstream>
+
+#include <opencv2/core/persistence.hpp>
+
+#include "changedet/changedet.hpp"
+#include "changedet/sim.hpp"
+#include "fuzz_util.hpp"
+
+namespace {
+
+using namespace changedet;
+namespace fs = std::filesystem;
+using Bytes = std::vector<std::uint8_t>;
+using Sections = std::vector<std::pair<std::string, Bytes>>;
+
+fs::path g_out;
+int g_files = 0;
+
+void put(const std::string& target, const std::string& name, const void* data, std::size_t size) {
+  const fs::path dir = g_out / target;
+  fs::create_directories(dir);
+  std::ofstream out(dir / name, std::ios::binary | std::ios::trunc);
+  out.write(static_cast<const char*>(data), static_cast<std::streamsize>(size));
+  if (!out) throw IoError((dir / name).string() + ": cannot write");
+  ++g_files;
+}
+void put(const std::string& target, const std::string& name, const std::string& text) {
+  put(target, name, text.data(), text.size());
+}
+void put(const std::string& target, const std::string& name, const Bytes& b) { put(target, name, b.data(), b.size()); }
+
+std::string read_text(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::ostringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+Sections sections_of(const std::string& map_path) {
+  const MapFileReader r(map_path);
+  Sections out;
+  for (const auto& s : r.sections()) out.emplace_back(s.name, r.read(s.name));
+  return out;
+}
+
+// The same JSON with every array cut to its first 3 elements (a small seed).
+Json excerpt(const Json& j) {
+  if (j.is_array()) {
+    Json a = Json::array();
+    for (std::size_t i = 0; i < j.size() && i < 3; ++i) a.push_back(excerpt(j.at(i)));
+    return a;
+  }
+  if (j.is_object()) {
+    Json o = Json::object();
+    for (const auto& [k, v] : j.as_object()) o[k] = excerpt(v);
+    return o;
+  }
+  return j;
+}
+
+std::string lines(const std::vector<std::string>& v) {
+  std::string s;
+  for (const auto& l : v) s += l + "\n";
+  return s;
+}
+
+void map_seeds(const std::string& work, const Sequence& seq) {
+  ChangeDetectorOptions o;
+  o.motion_prior.database_size = 500;
+  o.motion_prior.rounds = 5;
+  o.motion_prior.words = 40;
+  o.bolcf.vocabulary.words = 16;
+  o.bolcf.vocabulary.branching = 4;
+  o.bolcf.features.grid_cols = 6;
+  o.bolcf.features.grid_rows = 5;
+  o.bolcf.features.image_width = 160;
+  o.bits = 32;
+  ChangeDetector det(o);
+  det.build_map(seq);
+  const std::string map = work + "/tiny.map";
+  det.save(map);
+  const std::string bytes = read_text(map);
+  put("map_file", "tiny.map", bytes);
+
+  const Sections all = sections_of(map);
+  const Bytes whole = fuzz::make_section_list(all);
+  put("map_load", "tiny.sections", whole);
+  put("map_sections", "tiny.sections", whole);
+  for (const auto& s : all) {
+    // One section alone (the parsers that need a vocabulary get the map's).
+    Sections one{s};
+    if (s.first == "bolcf.index")
+      for (const auto& v : all)
+        if (v.first == "bolcf.vocabulary") one.insert(one.begin(), v);
+    if (s.first == "sbow.index" || s.first.rfind("sbow.kf.", 0) == 0) continue;
+    std::string fname = s.first;
+    for (char& c : fname)
+      if (c == '.') c = '_';
+    put("map_sections", fname + ".sections", fuzz::make_section_list(one));
+  }
+  // The keyframe store: projection + index + the first keyframe only.
+  Sections store;
+  for (const auto& s : all)
+    if (s.first == "sbow.projection" || s.first == "sbow.index" || s.first.rfind("sbow.kf.", 0) == 0) store.push_back(s);
+  put("map_sections", "sbow_store.sections", fuzz::make_section_list(store));
+
+  for (const auto& s : all) {
+    if (s.first == "meta") put("json", "meta.json", s.second);
+    if (s.first == "bolcf.extractor") put("json", "bolcf_extractor.json", s.second);
+  }
+
+  // A vocabulary file and an empty map for the container target.
+  save_vocabulary_file(work + "/vocab.map", det.localizer().vocabulary(), det.localizer().extractor().options());
+  put("map_file", "vocab.map", read_text(work + "/vocab.map"));
+  MapFileWriter().write(work + "/empty.map");
+  put("map_file", "empty.map", read_text(work + "/empty.map"));
+  MapFileWriter w;
+  w.add_section("a", {1, 2, 3});
+  w.add_section("second section", Bytes(17, 0xAB));
+  w.write(work + "/two.map");
+  put("map_file", "two_sections.map", read_text(work + "/two.map"));
+}
+
+void sequence_seeds(const std::string& dataset, const Sequence& seq) {
+  const std::string poses = read_text(dataset + "/poses.txt");
+  const std::string calib = read_text(dataset + "/calib.txt");
+  std::vector<std::string> names;
+  for (std::size_t i = 0; i < seq.size(); ++i) names.push_back(fs::path(seq.frame(i).image_path).filename().string());
+  put("sequence", "folder.txt",
+      fuzz::join_parts({{"layout", "folder\n"}, {"images", lines(names)}, {"poses.txt", poses}, {"calib.txt", calib}}));
+  put("sequence", "folder_no_poses.txt", fuzz::join_parts({{"layout", "folder\n"}, {"images", lines(names)}}));
+
+  const CameraIntrinsics k = *seq.intrinsics();
+  std::ostringstream p0;
+  p0 << std::setprecision(12) << k.fx << " 0 " << k.cx << " 0 0 " << k.fy << " " << k.cy << " 0 0 0 1 0";
+  const std::string kitti_calib = "P0: " + p0.str() + "\nP1: " + p0.str() + "\nP2: " + p0.str() +
+                                  "\nP3: " + p0.str() + "\nTr: 1 0 0 0 0 1 0 0 0 0 1 0\n";
+  std::ostringstream times;
+  times << std::scientific << std::setprecision(6);
+  for (std::size_t i = 0; i < seq.size(); ++i) times << i * 0.103 << "\n";
+  put("sequence", "kitti.txt",
+      fuzz::join_parts({{"layout", "kitti\n"}, {"images", lines(names)}, {"poses.txt", poses},
+                        {"calib.txt", kitti_calib}, {"times.txt", times.str()}}));
+  put("sequence", "kitti_l_p0_bare.txt",
+      fuzz::join_parts({{"layout", "kitti_l\n"}, {"images", lines(names)}, {"calib.txt", p0.str() + "\n"}}));
+
+  // Malaga: image names carry the time stamps; the GPS file has local X/Y/Z in columns 9-11.
+  std::vector<std::string> malaga_names;
+  std::ostringstream gps;
+  gps << "% Time Lat Lon Alt fix #sats speed dir LocalX LocalY LocalZ rawlogID GeocenX GeocenY GeocenZ\n";
+  gps << std::fixed << std::setprecision(6);
+  const double t0 = 1261229981.5;
+  for (std::size_t i = 0; i < seq.size(); ++i) {
+    std::ostringstream n;
+    n << std::fixed << std::setprecision(6) << "img_CAMERA1_" << t0 + 0.05 * i << "_left.jpg";
+    malaga_names.push_back(n.str());
+  }
+  for (std::size_t i = 0; i < seq.size(); i += 4) {
+    const Eigen::Vector3d c = seq.frame(i).pose->center();
+    gps << t0 + 0.05 * i << " 36.7" << i << " -4.47" << i << " 48.2 1 9 " << 3.1 << " 170.0 " << c.x() << " "
+        << c.z() << " " << -c.y() << " " << i << " 5.07e6 -3.9e5 3.79e6\n";
+  }
+  put("sequence", "malaga.txt",
+      fuzz::join_parts({{"layout", "malaga\n"}, {"images", lines(malaga_names)}, {"gps", gps.str()}}));
+  put("sequence", "malaga_sub.txt", fuzz::join_parts({{"layout", "malaga_sub\n"}, {"images", lines(malaga_names)}}));
+}
+
+void task_seeds(const Sequence& seq) {
+  eval::TaskSet ts;
+  ts.exclusion = 10;
+  for (int i = 0; i < 3; ++i) {
+    eval::Task t;
+    t.query = "images/" + fs::path(seq.frame(5 + 6 * i).image_path).filename().string();
+    t.query_frame = 5 + 6 * i;
+    t.changes = {Box(10.5, 20, 40.25, 60), Box(100, 30, 150, 90.75)};
+    if (i != 1) t.query_pose = *seq.frame(t.query_frame).pose;
+    ts.tasks.push_back(t);
+  }
+  const std::string path = (g_out / "tasks" / "written.json").string();
+  fs::create_directories(g_out / "tasks");
+  ts.write(path);
+  ++g_files;
+  eval::TaskSet none;
+  none.exclusion = 0;
+  none.write((g_out / "tasks" / "no_tasks.json").string());
+  ++g_files;
+  put("json", "tasks.json", read_text(path));
+}
+
+void option_seeds() {
+  for (const char* ext : {".yaml", ".json", ".xml"}) {
+    cv::FileStorage fs(ext, cv::FileStorage::WRITE | cv::FileStorage::MEMORY);
+    fs << "R" << 5 << "K" << 8 << "B" << 64 << "Tm" << 12.5 << "Tc" << 4.5 << "L" << 12 << "N" << 5000 << "rounds"
+       << 50 << "words" << 500 << "vocab" << 4096 << "keyframe_step" << 8 << "keyframe_mode" << "track_survival"
+       << "motion_prior" << 1 << "skip_prior_on_anomaly_keyframes" << 0 << "projection_seed" << 77
+       << "bolcf_image_width" << 256;
+    fs << "bolcf" << "{";
+    fs << "grid_cols" << 9 << "grid_rows" << 7 << "words" << 1024 << "branching" << 16 << "type" << "dense_rootsift"
+       << "descriptor" << "both" << "patch_scales" << "[" << 0.25 << 0.5 << "]" << "root" << "true" << "equalize"
+       << "false" << "seed" << 3;
+    fs << "}";
+    put("options", std::string("full") + ext, fs.releaseAndGetString());
+  }
+  cv::FileStorage fs(".yaml", cv::FileStorage::WRITE | cv::FileStorage::MEMORY);
+  fs << "R" << 10 << "motion_prior" << 0;
+  put("options", "small.yaml", fs.releaseAndGetString());
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc != 2) {
+    std::fprintf(stderr, "usage: fuzz_make_corpus OUT_DIR\n");
+    return 2;
+  }
+  try {
+    g_out = argv[1];
+    fs::create_directories(g_out);
+    const std::string work = (g_out / ".work").string();
+    fs::remove_all(work);
+    fs::create_directories(work);
+
+    sim::Options so;
+    so.width = 160;
+    so.height = 120;
+    so.fx = so.fy = 795.0 * 160 / 1024;
+    so.fps = 5;
+    so.frames = 24;
+    so.seed = 3;
+    so.exclusion = 5;
+    sim::simulate(so, work + "/dataset");
+    const auto seq = Sequence::Open(work + "/dataset");
+    put("json", "objects_excerpt.json", excerpt(Json::parse_file(work + "/dataset/objects.json")).dump(2));
+
+    map_seeds(work, *seq);
+    sequence_seeds(work + "/dataset", *seq);
+    task_seeds(*seq);
+    option_seeds();
+    fs::remove_all(work);
+    std::printf("fuzz_make_corpus: %d seed files in %s\n", g_files, g_out.c_str());
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "fuzz_make_corpus: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}
