@@ -2,6 +2,7 @@
 
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <fstream>
 #include <iostream>
 #include <sstream>
@@ -340,8 +341,13 @@ void Json::dump_to(std::string& out, int indent, int level) const {
       } else if (std::floor(num_) == num_ && std::fabs(num_) < 1e15) {
         out += std::to_string(static_cast<long long>(num_));
       } else {
+        // The shortest of 15, 16 or 17 significant digits that reads back exactly, so
+        // that files we write (tasks.json, poses) parse to the very numbers we held.
         char buf[32];
-        std::snprintf(buf, sizeof buf, "%.9g", num_);
+        for (int digits = 15; digits <= 17; ++digits) {
+          std::snprintf(buf, sizeof buf, "%.*g", digits, num_);
+          if (std::strtod(buf, nullptr) == num_) break;
+        }
         out += buf;
       }
       break;

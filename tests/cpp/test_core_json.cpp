@@ -45,3 +45,16 @@ TEST_CASE("Json writes non-finite numbers as null and builds objects in order", 
   REQUIRE(Json::parse_file(dir + "/o.json").at("s").as_string() == "x\ny");
   REQUIRE_THROWS_AS(Json::parse_file(dir + "/none.json"), IoError);
 }
+
+TEST_CASE("Json dump writes numbers that parse back exactly (fuzz finding)", "[core][json]") {
+  // Found by fuzz_json / fuzz_tasks: 9 significant digits lost 0.002171896879445522.
+  for (double v : {0.002171896879445522, 1.0 / 3.0, 0.1, -2.5e15 - 0.5, 1e-300, 5e-324, 1.7976931348623157e308,
+                   123456789.123456789, 4503599627370497.0}) {
+    const std::string text = Json(v).dump();
+    REQUIRE(Json::parse(text).as_number() == v);
+  }
+  // Numbers that 15 digits hold exactly stay short.
+  REQUIRE(Json(0.1).dump() == "0.1");
+  REQUIRE(Json(-12.75).dump() == "-12.75");
+  REQUIRE(Json(std::vector<double>{0.25, 3}).dump() == "[0.25,3]");
+}

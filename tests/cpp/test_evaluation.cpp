@@ -95,3 +95,24 @@ TEST_CASE("tasks.json reads, validates and round-trips", "[evaluation]") {
   std::ofstream(dir + "/bad3.json") << R"({"tasks": [{"query": "a", "query_frame": -4}]})";
   REQUIRE_THROWS_WITH(TaskSet::Read(dir + "/bad3.json"), Catch::Contains("query_frame"));
 }
+
+TEST_CASE("TaskSet::write keeps boxes and poses exact (fuzz finding)", "[evaluation]") {
+  // Found by fuzz_tasks: with 9 written digits, a box [1.0000000001, 0, 1.0000000002, 1]
+  // came back empty (rejected) and pose entries came back rounded.
+  const std::string dir = test::temp_dir("tasks_exact");
+  TaskSet ts;
+  Task t;
+  t.query = "q.png";
+  t.query_frame = 3;
+  t.changes = {Box(1.0000000001, 0, 1.0000000002, 1)};
+  std::array<double, 12> p{};
+  for (int i = 0; i < 12; ++i) p[i] = 0.002171896879445522 * (i + 1) + 1.0 / 3.0;
+  t.query_pose = Pose::from_row_major(p);
+  ts.tasks.push_back(t);
+  ts.write(dir + "/t.json");
+  const TaskSet back = TaskSet::Read(dir + "/t.json");
+  REQUIRE(back.tasks.size() == 1);
+  REQUIRE(back.tasks[0].changes[0].x0 == t.changes[0].x0);
+  REQUIRE(back.tasks[0].changes[0].x1 == t.changes[0].x1);
+  REQUIRE(back.tasks[0].query_pose->to_row_major() == p);
+}
