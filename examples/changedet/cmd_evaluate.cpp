@@ -55,10 +55,28 @@ int run(const Args& a) {
   if (eo.radius_m <= 0) throw UsageError("--radius must be > 0");
   if (a.has("max-tasks")) eo.max_tasks = a.get_int("max-tasks");
   if (a.has("sweep-r")) eo.sweep_r = parse_int_list(a.get("sweep-r"), "sweep-r");
+  if (a.has("sweep-bits")) {
+    eo.sweep_bits = parse_int_list(a.get("sweep-bits"), "sweep-bits");
+    for (int b : eo.sweep_bits)
+      if (b < 16 || b > 256) throw UsageError("--sweep-bits: B must be in [16, 256], got " + std::to_string(b));
+  }
+  if (a.has("sweep-keyframe-step")) eo.sweep_keyframe_step = parse_int_list(a.get("sweep-keyframe-step"), "sweep-keyframe-step");
   Progress bar("evaluate", tasks.tasks.size());
-  const EvaluationReport rep = evaluate_tasks(det, tasks, dataset, eo,
-                                              [&](const std::string&, std::size_t d, std::size_t) { bar.update(d); });
+  std::unique_ptr<Progress> sweep_bar;
+  const EvaluationReport rep =
+      evaluate_tasks(det, tasks, dataset, eo, [&](const std::string& stage, std::size_t d, std::size_t total) {
+        if (stage == "evaluate") {
+          bar.update(d);
+          return;
+        }
+        if (!sweep_bar) {
+          bar.finish();
+          sweep_bar = std::make_unique<Progress>(stage, total);
+        }
+        sweep_bar->update(d);
+      });
   bar.finish();
+  if (sweep_bar) sweep_bar->finish();
   Json j = rep.to_json();
   j["dataset"] = dataset;
   j["parameters"] = det.options().to_json();
@@ -72,13 +90,26 @@ int run(const Args& a) {
               << rep.localization.top5 << " top10 " << rep.localization.top10 << ", median top-1 error "
               << rep.localization.median_top1_error_m << " m\n";
     for (const auto& [k, v] : rep.ms_per_query) std::cout << "ms per query, " << k << ": " << v << "\n";
+    for (const auto& [r, v] : rep.iair_vs_r) std::cout << "R " << r << ": IAIR " << v << "\n";
+    for (const auto& row : rep.iair_vs_bits)
+      std::cout << "B " << row.bits << ": IAIR " << row.iair << " (without motion prior " << row.iair_without_motion_prior
+                << ")\n";
+    for (const auto& row : rep.prior_effect_vs_keyframe_step)
+      std::cout << "keyframe step " << row.step << ": motion prior better " << row.prior_effect.better << ", worse "
+                << row.prior_effect.worse << ", equal " << row.prior_effect.equal << " (share "
+                << row.prior_effect.better_share << "); IAIR " << row.iair << " (without motion prior "
+                << row.iair_without_motion_prior << ")\n";
+    if (rep.sweep_frames_extracted > 0)
+      std::cout << "sweeps: SBoW features of " << rep.sweep_frames_extracted << " map frames extracted, "
+                << rep.sweep_ms / 1000 << " s\n";
   }
   return 0;
 }
 
 const Register reg({"evaluate",
                     "runs the paper's protocol on a dataset with tasks",
-                    "--dataset DIR [--tasks FILE] [--json FILE] [--map MAP] [--config YAML] [--radius M] [--sweep-r LIST]",
+                    "--dataset DIR [--tasks FILE] [--json FILE] [--map MAP] [--config YAML] [--radius M] [--sweep-r LIST] "
+                    "[--sweep-bits LIST] [--sweep-keyframe-step LIST]",
                     {{"dataset", "DIR", "sequence folder with tasks.json (e.g. from `changedet simulate`)", "", true},
                      {"tasks", "FILE", "tasks file (default DIR/tasks.json)", "", false},
                      {"json", "FILE", "write the results as JSON ('-' = stdout)", "", false},
@@ -90,7 +121,15 @@ const Register reg({"evaluate",
                      {"no-prior", "", "build without the motion prior", "", false},
                      {"radius", "M", "a retrieved frame within M metres of the query is correct", "10", false},
                      {"max-tasks", "N", "evaluate the first N tasks only", "", false},
-                     {"sweep-r", "LIST", "also report IAIR for these R, e.g. 1,2,5,10", "", false}},
+                     {"sweep-r", "LIST", "also report IAIR for these R, e.g. 1,2,5,10", "", false},
+                     {"sweep-bits", "LIST",
+                      "also report IAIR with/without the motion prior for these B (16..256), e.g. 16,32,64,128,256; "
+                      "same tasks and references, SBoW features re-extracted from DIR's images once",
+                      "", false},
+                     {"sweep-keyframe-step", "LIST",
+                      "also report the motion-prior effect when references are every STEP-th frame, e.g. 1,2,5,10,20; "
+                      "features of frames that are not map keyframes are extracted from DIR's images",
+                      "", false}},
                     0,
                     {},
                     run});

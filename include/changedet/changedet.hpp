@@ -51,6 +51,9 @@ struct ChangeDetectorOptions {
   bool learn_motion_prior = true;      ///< false: build without a prior (ablation)
   /// Used when the sequence has no calib.txt: fx = fy = focal_guess * image width.
   double focal_guess = 0.8;
+  /// build_map with a frame whose image is missing or undecodable: Fail (an IoError naming
+  /// the file) or Skip (the map is built from the readable frames; MapBuildStats lists the others).
+  UnreadableFrames unreadable_frames = UnreadableFrames::Fail;
 
   void check() const {
     egomotion.check();
@@ -70,7 +73,9 @@ struct ChangeDetectorOptions {
     p["R"] = localization.top_r;
     p["K"] = scorer.k;
     p["B"] = bits;
-    p["Tm"] = motion_prior.tm;
+    p["Tm"] = motion_prior.tm;  // 0 = calibrated when the map was built (map info shows the value)
+    p["Tm_false_alarm"] = motion_prior.tm_false_alarm;
+    p["motion_all_offsets"] = motion_prior.all_offsets;
     p["Tc"] = egomotion.curvature_threshold_deg;
     p["L"] = egomotion.curvature_window;
     p["N"] = motion_prior.database_size;
@@ -88,9 +93,11 @@ struct ChangeDetectorOptions {
 };
 
 /// Sets one parameter by its SPEC.md name from text (what `--set KEY=VALUE` and the YAML
-/// reader use): R, K, B, Tm, Tc, L, N, rounds, words, vocab, keyframe_step, keyframe_mode
+/// reader use): R, K, B, Tm (0 = calibrated), Tm_false_alarm, motion_all_offsets (0/1), Tc, L, N,
+/// rounds, words, vocab, keyframe_step, keyframe_mode
 /// ("every_n" | "track_survival"), motion_prior (0/1), skip_prior_on_anomaly_keyframes (0/1),
-/// projection_seed, bolcf_image_width. Throws std::invalid_argument naming the key or value.
+/// projection_seed, bolcf_image_width, unreadable_frames ("fail" | "skip"). Throws
+/// std::invalid_argument naming the key or value.
 inline void set_option(ChangeDetectorOptions& o, const std::string& key, const std::string& value) {
   const auto number = [&]() {
     char* end = nullptr;
@@ -113,6 +120,8 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
   else if (key == "K") o.scorer.k = integer();
   else if (key == "B") o.bits = integer();
   else if (key == "Tm") o.motion_prior.tm = number();
+  else if (key == "Tm_false_alarm") o.motion_prior.tm_false_alarm = number();
+  else if (key == "motion_all_offsets") o.motion_prior.all_offsets = flag();
   else if (key == "Tc") o.egomotion.curvature_threshold_deg = number();
   else if (key == "L") o.egomotion.curvature_window = integer();
   else if (key == "N") o.motion_prior.database_size = integer();
@@ -125,6 +134,10 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
     const double v = number();
     CHANGEDET_CHECK(v >= 0 && std::floor(v) == v, "option 'projection_seed': expected a non-negative integer");
     o.projection_seed = static_cast<std::uint64_t>(v);
+  } else if (key == "unreadable_frames") {
+    CHANGEDET_CHECK(value == "fail" || value == "skip",
+                    "option 'unreadable_frames': expected fail or skip, got '" << value << "'");
+    o.unreadable_frames = value == "skip" ? UnreadableFrames::Skip : UnreadableFrames::Fail;
   } else if (key == "motion_prior") o.learn_motion_prior = o.scorer.use_motion_prior = flag();
   else if (key == "skip_prior_on_anomaly_keyframes") o.scorer.skip_prior_on_anomaly_keyframes = flag();
   else if (key == "keyframe_mode") {
@@ -148,6 +161,14 @@ inline ChangeDetectorOptions read_options_file(const std::string& path, ChangeDe
   }
   CHANGEDET_IO_CHECK(fs.isOpened(), path << ": cannot open options file");
   const cv::FileNode root = fs.root();
+  // A file that is empty or holds no mapping sets nothing; any other top-level node (a list,
+  // a lone value) is an error: keys() would assert (fuzz_options finding).
+  if (root.empty() || root.isNone()) {
+    o.check();
+    return o;
+  }
+  CHANGEDET_IO_CHECK(root.isMap(), path << ": expected a mapping of options (KEY: VALUE), found a "
+                                        << (root.isSeq() ? "list" : "single value"));
   try {
     if (!root["bolcf"].empty()) o.bolcf = BolcfOptions::from_config_file(path);
     for (const auto& key : root.keys()) {
@@ -171,6 +192,8 @@ inline ChangeDetectorOptions read_options_file(const std::string& path, ChangeDe
     o.check();
   } catch (const std::invalid_argument& e) {
     throw IoError(path + ": " + e.what());
+  } catch (const cv::Exception& e) {
+    throw IoError(path + ": cannot read options: " + e.what());
   }
   return o;
 }
@@ -185,6 +208,9 @@ struct MapBuildStats {
   int vocabulary_words = 0;
   bool vocabulary_trained_on_map = false;
   bool intrinsics_guessed = false;
+  /// Frames left out because their image could not be read (UnreadableFrames::Skip); the
+  /// map's frame i is then the i-th readable frame of the sequence.
+  std::vector<SkippedFrame> skipped_frames;
   MotionPriorStats motion_prior;
   std::map<std::string, double> ms;    ///< per stage
 };
@@ -230,10 +256,17 @@ class ChangeDetector {
   /// keyframes), the motion prior (unless given with set_motion_prior or disabled),
   /// the BoLCF vocabulary (unless given with set_vocabulary: then it is trained on the
   /// map's own frames, and the stats say so) and index, and SBoW features of keyframes.
-  MapBuildStats build_map(const Sequence& sequence, const Progress& progress = nullptr) {
+  MapBuildStats build_map(const Sequence& input, const Progress& progress = nullptr) {
     options_.check();
-    CHANGEDET_CHECK(sequence.size() >= 2, sequence.path() << ": a map needs at least 2 frames, got " << sequence.size());
     MapBuildStats st;
+    std::optional<ReadableFrames> readable;
+    if (options_.unreadable_frames == UnreadableFrames::Skip) {
+      report(progress, "check images", 0, input.size());
+      st.skipped_frames = readable.emplace(input).skipped();
+    }
+    const Sequence& sequence = readable ? static_cast<const Sequence&>(*readable) : input;
+    CHANGEDET_CHECK(sequence.size() >= 2, sequence.path() << ": a map needs at least 2 frames, got " << sequence.size()
+                                                          << (readable ? " readable" : ""));
     Timer total;
     frames_.clear();
     keyframe_features_.clear();
@@ -286,6 +319,11 @@ class ChangeDetector {
     extractor_ = std::make_shared<sbow::FeatureExtractor>(projection_, sbow_extractor_options());
     add_keyframe_features(sequence, 0, sequence.size(), progress);
     st.ms["sbow"] = t.lap();
+    std::size_t kf_features = 0;
+    for (const auto& [frame, f] : keyframe_features_) kf_features += f.size();
+    CHANGEDET_RUNTIME(kf_features > 0, sequence.path() << ": no features in any of the " << keyframe_features_.size()
+                                                       << " keyframes (blank, black or saturated images?): "
+                                                          "such a map cannot explain anything");
 
     st.frames = frames_.size();
     st.ms["total"] = total.lap();
@@ -357,6 +395,8 @@ class ChangeDetector {
   std::vector<QueryResult> localize(const cv::Mat& image, int top_r = 0, const DetectOptions& options = {}) const {
     require_map("localize");
     check_query_image(image);
+    check_top_r(top_r, "localize: R");
+    check_top_r(options.top_r, "DetectOptions.top_r");
     QueryOptions q = options_.localization;
     if (top_r > 0) q.top_r = top_r;
     else if (options.top_r > 0) q.top_r = options.top_r;
@@ -372,6 +412,8 @@ class ChangeDetector {
   DetectionResult detect(const cv::Mat& image, const DetectOptions& options = {}) const {
     require_map("detect");
     check_query_image(image);
+    check_query_size(image);
+    check_top_r(options.top_r, "DetectOptions.top_r");
     DetectionResult r;
     Timer t;
     r.localization = localize(image, 0, options);
@@ -385,12 +427,17 @@ class ChangeDetector {
     return r;
   }
 
-  /// SBoW features of a query image (for scoring it several ways, as the evaluation does).
-  sbow::ImageFeatures extract_query(const cv::Mat& image) const {
+  /// SBoW features of a query image (for scoring it several ways, as the evaluation does);
+  /// `sift_descriptors` (optional) receives the float SIFT descriptors, one row per feature.
+  sbow::ImageFeatures extract_query(const cv::Mat& image, cv::Mat* sift_descriptors = nullptr) const {
     require_map("extract_query");
     check_query_image(image);
-    return extractor_->extract(image);
+    check_query_size(image);
+    return extractor_->extract(image, sift_descriptors);
   }
+
+  /// The map's random projection (B bits, seed) that made its SBoW codes.
+  const sbow::RandomProjection& projection() const { return projection_; }
 
   /// Scores already-extracted query features against given reference keyframes.
   std::vector<sbow::FeatureScore> score_against(const sbow::ImageFeatures& query, const std::vector<int>& references,
@@ -421,6 +468,13 @@ class ChangeDetector {
     std::vector<int> kf;
     for (const auto& f : frames_)
       if (f.keyframe && allowed(f.index, options)) kf.push_back(f.index);
+    return nearest_keyframes(retrieved, kf);
+  }
+
+  /// Each retrieved frame replaced by its nearest frame of `keyframes` (sorted ascending)
+  /// by view index, the earlier one on a tie; duplicates removed, order kept.
+  static std::vector<int> nearest_keyframes(const std::vector<QueryResult>& retrieved, const std::vector<int>& keyframes) {
+    const std::vector<int>& kf = keyframes;
     std::vector<int> out;
     std::set<int> seen;
     for (const auto& q : retrieved) {
@@ -432,6 +486,9 @@ class ChangeDetector {
     }
     return out;
   }
+
+  /// Whether a map frame may be used by a query with these options (outside its exclusion).
+  static bool allowed_frame(int frame, const DetectOptions& options) { return allowed(frame, options); }
 
   /// Features of one keyframe (from memory after a build, lazily from the file after load).
   sbow::ImageFeatures keyframe_features(int frame) const {
@@ -453,6 +510,7 @@ class ChangeDetector {
     meta["frames"] = frames_.size();
     meta["keyframes"] = keyframes().size();
     meta["motion_words"] = prior_ ? prior_->size() : 0;
+    meta["motion_tm"] = prior_ ? prior_->tm() : 0.0;  // the threshold in use (calibrated or set)
     meta["vocabulary_words"] = vocabulary_ ? vocabulary_->size() : 0;
     meta["image_width"] = image_size_.width;
     meta["image_height"] = image_size_.height;
@@ -490,8 +548,10 @@ class ChangeDetector {
     const auto mv = reader->view("meta");
     const Json meta = Json::parse(std::string(reinterpret_cast<const char*>(mv.data), mv.size), path + ": section 'meta'");
     try {
-      d.image_size_ = cv::Size(static_cast<int>(meta.at("image_width").as_int()),
-                               static_cast<int>(meta.at("image_height").as_int()));
+      const long long w = meta.at("image_width").as_int(), h = meta.at("image_height").as_int();
+      CHANGEDET_CHECK(w >= 1 && h >= 1 && w <= kMaxImageSide && h <= kMaxImageSide,
+                      "image size " << w << "x" << h << " outside 1.." << kMaxImageSide);
+      d.image_size_ = cv::Size(static_cast<int>(w), static_cast<int>(h));
       if (!query_options) {
         const Json& p = meta.at("parameters");
         d.options_.localization.top_r = static_cast<int>(p.at("R").as_int());
@@ -503,6 +563,7 @@ class ChangeDetector {
         d.options_.egomotion.keyframe_step = static_cast<int>(p.at("keyframe_step").as_int());
         d.options_.scorer.skip_prior_on_anomaly_keyframes = p.at("skip_prior_on_anomaly_keyframes").as_bool();
       }
+      d.options_.check();
     } catch (const std::invalid_argument& e) {
       throw IoError(path + ": section 'meta': " + e.what());
     }
@@ -530,15 +591,23 @@ class ChangeDetector {
     }
     fr.expect_end();
     d.odometry_ = load_odometry(*reader);
+    CHANGEDET_IO_CHECK(d.odometry_.size() == d.frames_.size(),
+                       path << ": section 'egomotion.odometry' holds " << d.odometry_.size() << " frames, the map "
+                            << d.frames_.size());
     if (reader->has_section(MotionVocabulary::kSection)) {
       d.prior_ = std::make_shared<MotionVocabulary>(MotionVocabulary::load(*reader));
       d.prior_given_ = true;
     }
     d.localizer_ = std::make_shared<BolcfLocalizer>(BolcfLocalizer::load(*reader));
     d.vocabulary_ = d.localizer_->index().vocabulary_ptr();
+    for (int f : d.localizer_->index().frames())
+      CHANGEDET_IO_CHECK(f >= 0 && static_cast<std::size_t>(f) < d.frames_.size(),
+                         path << ": section 'bolcf.index' holds frame " << f << ", the map has " << d.frames_.size()
+                              << " frames");
     d.store_ = std::make_shared<sbow::KeyframeStore>(*reader);
     d.projection_ = d.store_->projection();
     d.options_.bits = d.projection_.bits();
+    d.options_.projection_seed = d.projection_.seed();
     d.extractor_ = std::make_shared<sbow::FeatureExtractor>(d.projection_, d.sbow_extractor_options());
     for (int k : d.keyframes())
       CHANGEDET_IO_CHECK(d.store_->has(k), path << ": keyframe " << k << " has no stored features");
@@ -565,10 +634,19 @@ class ChangeDetector {
     CHANGEDET_RUNTIME(localizer_ != nullptr, "ChangeDetector::" << what << ": no map (call build_map or load first)");
   }
 
-  void check_query_image(const cv::Mat& image) const {
-    CHANGEDET_CHECK(!image.empty(), "query image is empty");
-    CHANGEDET_CHECK(image.depth() == CV_8U && (image.channels() == 1 || image.channels() == 3 || image.channels() == 4),
-                    "query image must be 8-bit gray, BGR or BGRA, got type " << image.type());
+  // Every query: check_image's limits, and at least kMinQuerySide pixels a side.
+  static constexpr int kMinQuerySide = 16;
+  void check_query_image(const cv::Mat& image) const { check_image(image, "query image", kMinQuerySide); }
+  // The scorer compares query positions with the map's keyframe positions (the motion
+  // prior's 4-D motions), so a query must have the map's image size.
+  void check_query_size(const cv::Mat& image) const {
+    CHANGEDET_CHECK(image_size_.empty() || image.size() == image_size_,
+                    "query image " << image.cols << "x" << image.rows << " differs from the map's "
+                                   << image_size_.width << "x" << image_size_.height
+                                   << " images (resize it: the motion prior compares positions in map pixels)");
+  }
+  static void check_top_r(int top_r, const char* what) {
+    CHANGEDET_CHECK(top_r >= 0, what << " must be >= 1 (0 = the map's R), got " << top_r);
   }
 
   static bool allowed(int frame, const DetectOptions& o) {
@@ -669,6 +747,20 @@ struct EvaluationOptions {
   double radius_m = 10;       ///< a retrieved frame within this distance of the query is correct
   int max_tasks = 0;          ///< 0 = all
   std::vector<int> sweep_r;   ///< also report IAIR for these R (references = first R retrieved)
+  /// Also report IAIR with and without the motion prior for these B (16..256 bits), on the
+  /// same tasks, localization results and references (K, R, Tm unchanged). The map keeps
+  /// codes at its own B only (no float descriptors), so the references' SBoW features are
+  /// re-extracted from the map's images once and every B projects the same SIFT descriptors
+  /// (queries' too) with a Gaussian matrix drawn from the map's projection seed.
+  std::vector<int> sweep_bits;
+  /// Also report the motion-prior effect for these keyframe steps: each retrieved frame is
+  /// replaced by its nearest frame whose index is a multiple of the step (outside the task's
+  /// exclusion) instead of the map's keyframe. Frames that are not keyframes of the map get
+  /// their SBoW features extracted from the map's images on demand (once, only those used).
+  std::vector<int> sweep_keyframe_step;
+  /// Where the map's frame images are for these two sweeps (anything Sequence::Open reads,
+  /// holding the map's frames in order); "" = the dataset folder.
+  std::string map_sequence;
   eval::RankOptions rank;
 };
 
@@ -683,6 +775,21 @@ struct TaskOutcome {
   std::size_t features = 0;
 };
 
+/// One row of EvaluationOptions::sweep_bits.
+struct BitsSweepRow {
+  int bits = 0;
+  double iair = 0, iair_without_motion_prior = 0;
+  eval::PriorEffect prior_effect;
+};
+
+/// One row of EvaluationOptions::sweep_keyframe_step.
+struct KeyframeStepRow {
+  int step = 0;
+  eval::PriorEffect prior_effect;
+  double iair = 0, iair_without_motion_prior = 0;
+  double references_per_task = 0;  ///< mean distinct references after the replacement
+};
+
 struct EvaluationReport {
   int tasks = 0;
   int boxes = 0;
@@ -692,6 +799,10 @@ struct EvaluationReport {
   eval::LocalizationStats localization;
   std::map<std::string, double> ms_per_query;  ///< mean per stage
   std::vector<std::pair<int, double>> iair_vs_r;  ///< (R, IAIR with prior)
+  std::vector<BitsSweepRow> iair_vs_bits;
+  std::vector<KeyframeStepRow> prior_effect_vs_keyframe_step;
+  std::size_t sweep_frames_extracted = 0;  ///< map frames whose SBoW features the sweeps extracted
+  double sweep_ms = 0;                     ///< wall time of the B and keyframe-step sweeps
   std::vector<TaskOutcome> per_task;
 
   Json to_json() const {
@@ -723,6 +834,34 @@ struct EvaluationReport {
       sweep.push_back(o);
     }
     j["iair_vs_r"] = sweep;
+    Json bits = Json::array();
+    for (const auto& row : iair_vs_bits) {
+      Json o = Json::object();
+      o["B"] = row.bits;
+      o["iair"] = row.iair;
+      o["iair_without_motion_prior"] = row.iair_without_motion_prior;
+      o["motion_prior_better_share"] = row.prior_effect.better_share;
+      bits.push_back(o);
+    }
+    j["iair_vs_bits"] = bits;
+    Json steps = Json::array();
+    for (const auto& row : prior_effect_vs_keyframe_step) {
+      Json o = Json::object();
+      o["step"] = row.step;
+      o["better_share"] = row.prior_effect.better_share;
+      o["better"] = row.prior_effect.better;
+      o["worse"] = row.prior_effect.worse;
+      o["equal"] = row.prior_effect.equal;
+      o["iair"] = row.iair;
+      o["iair_without_motion_prior"] = row.iair_without_motion_prior;
+      o["references_per_task"] = row.references_per_task;
+      steps.push_back(o);
+    }
+    j["prior_effect_vs_keyframe_step"] = steps;
+    Json sw = Json::object();
+    sw["frames_extracted"] = sweep_frames_extracted;
+    sw["ms"] = sweep_ms;
+    j["sweep_features"] = sw;
     Json pt = Json::array();
     for (const auto& t : per_task) {
       Json o = Json::object();
@@ -742,6 +881,35 @@ struct EvaluationReport {
   }
 };
 
+namespace eval_detail {
+
+// Runs fn(i) for i in [0, n) with cv::parallel_for_; the first exception is rethrown.
+template <class Fn>
+void parallel_for_each_index(std::size_t n, Fn&& fn) {
+  std::mutex mutex;
+  std::exception_ptr error;
+  cv::parallel_for_(cv::Range(0, static_cast<int>(n)), [&](const cv::Range& range) {
+    for (int i = range.start; i < range.end; ++i) {
+      try {
+        fn(static_cast<std::size_t>(i));
+      } catch (...) {
+        std::lock_guard<std::mutex> lock(mutex);
+        if (!error) error = std::current_exception();
+      }
+    }
+  });
+  if (error) std::rethrow_exception(error);
+}
+
+inline std::vector<eval::ScoredFeature> to_scored(const std::vector<sbow::FeatureScore>& s) {
+  std::vector<eval::ScoredFeature> out;
+  out.reserve(s.size());
+  for (const auto& f : s) out.push_back({f.x, f.y, f.likelihood});
+  return out;
+}
+
+}  // namespace eval_detail
+
 /// Runs every task of `tasks` against a built map whose frames are the dataset's
 /// map sequence: each query is localized with the task's exclusion (no map rebuild:
 /// the index is masked), scored with and without the motion prior, and ranked by the
@@ -751,18 +919,35 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
                                        const ChangeDetector::Progress& progress = nullptr) {
   CHANGEDET_CHECK(detector.has_map(), "evaluate_tasks: the detector has no map");
   CHANGEDET_CHECK(options.radius_m > 0, "evaluate_tasks: radius must be > 0, got " << options.radius_m);
+  for (int b : options.sweep_bits)
+    CHANGEDET_CHECK(b >= 16 && b <= 256, "evaluate_tasks: sweep B must be in [16, 256], got " << b);
+  for (int s : options.sweep_keyframe_step)
+    CHANGEDET_CHECK(s >= 1, "evaluate_tasks: sweep keyframe step must be >= 1, got " << s);
   EvaluationReport rep;
   std::size_t n = tasks.tasks.size();
   if (options.max_tasks > 0) n = std::min<std::size_t>(n, static_cast<std::size_t>(options.max_tasks));
+  for (std::size_t t = 0; t < n; ++t)
+    CHANGEDET_CHECK(static_cast<std::size_t>(tasks.tasks[t].query_frame) < detector.size(),
+                    "evaluate_tasks: task " << t << " has query_frame " << tasks.tasks[t].query_frame << ", beyond the map's "
+                                            << detector.size() << " frames (tasks of another dataset?)");
   std::vector<std::optional<Pose>> map_poses;
   for (const auto& f : detector.frames()) map_poses.push_back(f.pose);
+
+  const bool sweep_b = !options.sweep_bits.empty();
+  const bool sweep_step = !options.sweep_keyframe_step.empty();
+  std::vector<sbow::RandomProjection> projections;
+  for (int b : options.sweep_bits) projections.emplace_back(b, detector.projection().seed());
 
   std::vector<std::vector<eval::ScoredFeature>> with(n), without(n);
   std::vector<std::vector<Box>> boxes(n);
   std::vector<std::vector<int>> ranked(n);
+  std::vector<std::vector<QueryResult>> tops(n);
   std::vector<TaskOutcome> outcomes(n);
   std::vector<std::map<std::string, double>> ms(n);
   std::vector<std::vector<std::vector<eval::ScoredFeature>>> by_r(options.sweep_r.size(), std::vector<std::vector<eval::ScoredFeature>>(n));
+  // Kept for the B and keyframe-step sweeps: each query's features and its codes per B.
+  std::vector<sbow::ImageFeatures> queries(sweep_b || sweep_step ? n : 0);
+  std::vector<std::vector<sbow::BinaryCodes>> query_codes(sweep_b ? n : 0);
   std::vector<int> dropped(n, 0);
   const int top_r = detector.options().localization.top_r;
   int max_r = top_r;
@@ -770,78 +955,72 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
     CHANGEDET_CHECK(r >= 1, "evaluate_tasks: sweep R must be >= 1, got " << r);
     max_r = std::max(max_r, r);
   }
+  const auto detect_options = [&](const eval::Task& task) {
+    DetectOptions d;
+    d.exclude_frame = tasks.exclusion > 0 ? task.query_frame : -1;
+    d.exclusion = tasks.exclusion;
+    d.top_r = max_r;
+    return d;
+  };
   std::atomic<std::size_t> done{0};
   std::mutex progress_mutex;
-  std::exception_ptr error;
-  cv::parallel_for_(cv::Range(0, static_cast<int>(n)), [&](const cv::Range& range) {
-    for (int ti = range.start; ti < range.end; ++ti) {
-      try {
-        const eval::Task& task = tasks.tasks[ti];
-        const std::string qpath = dataset_dir + "/" + task.query;
-        const cv::Mat img = cv::imread(qpath, cv::IMREAD_COLOR);
-        CHANGEDET_IO_CHECK(!img.empty(), qpath << ": cannot read query image of task " << ti);
-        boxes[ti] = task.changes;
-        dropped[ti] = eval::clip_boxes(boxes[ti], img.cols, img.rows);
-        DetectOptions d;
-        d.exclude_frame = tasks.exclusion > 0 ? task.query_frame : -1;
-        d.exclusion = tasks.exclusion;
-        d.top_r = max_r;
-        auto t0 = std::chrono::steady_clock::now();
-        const auto loc = detector.localize(img, max_r, d);
-        auto t1 = std::chrono::steady_clock::now();
-        const sbow::ImageFeatures q = detector.extract_query(img);
-        auto t2 = std::chrono::steady_clock::now();
-        std::vector<QueryResult> top(loc.begin(), loc.begin() + std::min<std::size_t>(loc.size(), top_r));
-        const std::vector<int> refs = detector.references_for(top, d);
-        // Each reference keyframe is read once for all the ways this query is scored.
-        std::map<int, sbow::ImageFeatures> cache;
-        const auto loaded = [&](const std::vector<int>& frames) {
-          std::vector<const sbow::ImageFeatures*> out;
-          for (int f : frames) {
-            auto it = cache.find(f);
-            if (it == cache.end()) it = cache.emplace(f, detector.keyframe_features(f)).first;
-            out.push_back(&it->second);
-          }
-          return out;
-        };
-        const auto ref_features = loaded(refs);
-        const auto s_with = detector.score_loaded(q, ref_features, true);
-        auto t3 = std::chrono::steady_clock::now();
-        const auto s_without = detector.score_loaded(q, ref_features, false);
-        const auto to_eval = [](const std::vector<sbow::FeatureScore>& s) {
-          std::vector<eval::ScoredFeature> out;
-          out.reserve(s.size());
-          for (const auto& f : s) out.push_back({f.x, f.y, f.likelihood});
-          return out;
-        };
-        with[ti] = to_eval(s_with);
-        without[ti] = to_eval(s_without);
-        for (std::size_t k = 0; k < options.sweep_r.size(); ++k) {
-          std::vector<QueryResult> sub(loc.begin(), loc.begin() + std::min<std::size_t>(loc.size(), options.sweep_r[k]));
-          by_r[k][ti] = to_eval(detector.score_loaded(q, loaded(detector.references_for(sub, d)), true));
-        }
-        for (const auto& l : top) ranked[ti].push_back(l.frame);
-        TaskOutcome& o = outcomes[ti];
-        o.query = task.query;
-        o.query_frame = task.query_frame;
-        o.retrieved = ranked[ti];
-        o.references = refs;
-        o.features = q.size();
-        ms[ti]["localize"] = std::chrono::duration<double, std::milli>(t1 - t0).count();
-        ms[ti]["extract"] = std::chrono::duration<double, std::milli>(t2 - t1).count();
-        ms[ti]["score"] = std::chrono::duration<double, std::milli>(t3 - t2).count();
-      } catch (...) {
-        std::lock_guard<std::mutex> lock(progress_mutex);
-        if (!error) error = std::current_exception();
+  eval_detail::parallel_for_each_index(n, [&](std::size_t ti) {
+    const eval::Task& task = tasks.tasks[ti];
+    const std::string qpath = dataset_dir + "/" + task.query;
+    const cv::Mat img = cv::imread(qpath, cv::IMREAD_COLOR);
+    CHANGEDET_IO_CHECK(!img.empty(), qpath << ": cannot read query image of task " << ti);
+    boxes[ti] = task.changes;
+    dropped[ti] = eval::clip_boxes(boxes[ti], img.cols, img.rows);
+    const DetectOptions d = detect_options(task);
+    auto t0 = std::chrono::steady_clock::now();
+    const auto loc = detector.localize(img, max_r, d);
+    auto t1 = std::chrono::steady_clock::now();
+    cv::Mat sift;
+    sbow::ImageFeatures q = detector.extract_query(img, sweep_b ? &sift : nullptr);
+    auto t2 = std::chrono::steady_clock::now();
+    std::vector<QueryResult> top(loc.begin(), loc.begin() + std::min<std::size_t>(loc.size(), top_r));
+    const std::vector<int> refs = detector.references_for(top, d);
+    // Each reference keyframe is read once for all the ways this query is scored.
+    std::map<int, sbow::ImageFeatures> cache;
+    const auto loaded = [&](const std::vector<int>& frames) {
+      std::vector<const sbow::ImageFeatures*> out;
+      for (int f : frames) {
+        auto it = cache.find(f);
+        if (it == cache.end()) it = cache.emplace(f, detector.keyframe_features(f)).first;
+        out.push_back(&it->second);
       }
-      const std::size_t k = ++done;
-      if (progress) {
-        std::lock_guard<std::mutex> lock(progress_mutex);
-        progress("evaluate", k, n);
-      }
+      return out;
+    };
+    const auto ref_features = loaded(refs);
+    const auto s_with = detector.score_loaded(q, ref_features, true);
+    auto t3 = std::chrono::steady_clock::now();
+    const auto s_without = detector.score_loaded(q, ref_features, false);
+    with[ti] = eval_detail::to_scored(s_with);
+    without[ti] = eval_detail::to_scored(s_without);
+    for (std::size_t k = 0; k < options.sweep_r.size(); ++k) {
+      std::vector<QueryResult> sub(loc.begin(), loc.begin() + std::min<std::size_t>(loc.size(), options.sweep_r[k]));
+      by_r[k][ti] = eval_detail::to_scored(detector.score_loaded(q, loaded(detector.references_for(sub, d)), true));
+    }
+    for (const auto& l : top) ranked[ti].push_back(l.frame);
+    TaskOutcome& o = outcomes[ti];
+    o.query = task.query;
+    o.query_frame = task.query_frame;
+    o.retrieved = ranked[ti];
+    o.references = refs;
+    o.features = q.size();
+    ms[ti]["localize"] = std::chrono::duration<double, std::milli>(t1 - t0).count();
+    ms[ti]["extract"] = std::chrono::duration<double, std::milli>(t2 - t1).count();
+    ms[ti]["score"] = std::chrono::duration<double, std::milli>(t3 - t2).count();
+    tops[ti] = std::move(top);
+    if (sweep_b)
+      for (const auto& p : projections) query_codes[ti].push_back(sift.empty() ? sbow::BinaryCodes(p.bits(), 0) : p.project(sift));
+    if (sweep_b || sweep_step) queries[ti] = std::move(q);
+    const std::size_t k = ++done;
+    if (progress) {
+      std::lock_guard<std::mutex> lock(progress_mutex);
+      progress("evaluate", k, n);
     }
   });
-  if (error) std::rethrow_exception(error);
 
   const auto merged = eval::merged_rank_iair(with, boxes, options.rank);
   const auto merged_without = eval::merged_rank_iair(without, boxes, options.rank);
@@ -853,6 +1032,145 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
   rep.prior_effect = eval::prior_effect(with, without, boxes);
   for (std::size_t k = 0; k < options.sweep_r.size(); ++k)
     rep.iair_vs_r.emplace_back(options.sweep_r[k], eval::merged_rank_iair(by_r[k], boxes, options.rank).iair);
+
+  // ---- sweeps over B and over the keyframe step (same tasks, same localization) ----
+  if (sweep_b || sweep_step) {
+    const auto ts = std::chrono::steady_clock::now();
+    const std::vector<MapFrame>& frames = detector.frames();
+    // References per keyframe step: the retrieved frames' nearest multiples of the step.
+    const std::vector<int>& steps = options.sweep_keyframe_step;
+    std::vector<std::vector<std::vector<int>>> step_refs(steps.size(), std::vector<std::vector<int>>(n));
+    for (std::size_t s = 0; s < steps.size(); ++s) {
+      for (std::size_t t = 0; t < n; ++t) {
+        const DetectOptions d = detect_options(tasks.tasks[t]);
+        std::vector<int> candidates;
+        for (int f = 0; f < static_cast<int>(frames.size()); f += steps[s])
+          if (ChangeDetector::allowed_frame(f, d)) candidates.push_back(f);
+        step_refs[s][t] = ChangeDetector::nearest_keyframes(tops[t], candidates);
+      }
+    }
+    // Frames to extract from the images: every reference of the B sweep (codes at every B
+    // come from the same SIFT descriptors), and the step sweep's non-keyframes.
+    std::set<int> need_b, need_map_b, stored;
+    if (sweep_b)
+      for (const auto& o : outcomes) need_b.insert(o.references.begin(), o.references.end());
+    for (const auto& per_task : step_refs)
+      for (const auto& refs : per_task)
+        for (int f : refs) (frames[f].keyframe ? stored : need_map_b).insert(f);
+    std::set<int> need(need_b);
+    need.insert(need_map_b.begin(), need_map_b.end());
+    struct Extracted {
+      sbow::ImageFeatures features;       // at the map's B
+      std::vector<sbow::BinaryCodes> codes;  // per swept B (when used by the B sweep)
+    };
+    const std::vector<int> todo(need.begin(), need.end());
+    std::vector<Extracted> extracted(todo.size());
+    if (!todo.empty()) {
+      const std::string seq_path = options.map_sequence.empty() ? dataset_dir : options.map_sequence;
+      const auto seq = Sequence::Open(seq_path);
+      CHANGEDET_RUNTIME(seq->size() == frames.size(),
+                        "evaluate_tasks: the B / keyframe-step sweeps read the map's images from "
+                            << seq_path << ", which holds " << seq->size() << " frames; the map has "
+                            << frames.size());
+      std::atomic<std::size_t> extracted_count{0};
+      const auto extract_one = [&](std::size_t i) {
+        const int f = todo[i];
+        const cv::Mat img = seq->load_image(static_cast<std::size_t>(f));
+        CHANGEDET_RUNTIME(img.size() == detector.image_size(),
+                          seq->frame(f).image_path << ": frame " << f << " is " << img.cols << "x" << img.rows
+                                                   << ", the map's frames are " << detector.image_size().width
+                                                   << "x" << detector.image_size().height);
+        cv::Mat sift;
+        Extracted& e = extracted[i];
+        e.features = detector.extract_query(img, need_b.count(f) ? &sift : nullptr);
+        e.features.frame = f;
+        e.features.anomaly = frames[f].anomaly;
+        if (need_b.count(f))
+          for (const auto& p : projections) e.codes.push_back(sift.empty() ? sbow::BinaryCodes(p.bits(), 0) : p.project(sift));
+        const std::size_t k = ++extracted_count;
+        if (progress) {
+          std::lock_guard<std::mutex> lock(progress_mutex);
+          progress("sweep features", k, todo.size());
+        }
+      };
+      if (seq->kind() == "video") {
+        for (std::size_t i = 0; i < todo.size(); ++i) extract_one(i);
+      } else {
+        eval_detail::parallel_for_each_index(todo.size(), extract_one);
+      }
+    }
+    std::map<int, const Extracted*> by_frame;
+    for (std::size_t i = 0; i < todo.size(); ++i) by_frame[todo[i]] = &extracted[i];
+
+    // Scores every task with and without the prior against the given features.
+    using FeatureSet = std::map<int, sbow::ImageFeatures>;
+    const auto score_all = [&](const std::function<const sbow::ImageFeatures&(std::size_t)>& query_of,
+                               const std::function<const sbow::ImageFeatures*(int)>& ref_of,
+                               const std::function<const std::vector<int>&(std::size_t)>& refs_of) {
+      std::vector<std::vector<eval::ScoredFeature>> w(n), wo(n);
+      eval_detail::parallel_for_each_index(n, [&](std::size_t t) {
+        std::vector<const sbow::ImageFeatures*> refs;
+        for (int f : refs_of(t)) refs.push_back(ref_of(f));
+        w[t] = eval_detail::to_scored(detector.score_loaded(query_of(t), refs, true));
+        wo[t] = eval_detail::to_scored(detector.score_loaded(query_of(t), refs, false));
+      });
+      return std::make_pair(std::move(w), std::move(wo));
+    };
+
+    for (std::size_t k = 0; k < projections.size(); ++k) {
+      FeatureSet refs_b;
+      for (int f : need_b) {
+        const Extracted& e = *by_frame.at(f);
+        sbow::ImageFeatures x;
+        x.frame = f;
+        x.anomaly = e.features.anomaly;
+        x.image_width = e.features.image_width;
+        x.image_height = e.features.image_height;
+        x.keypoints = e.features.keypoints;
+        x.codes = e.codes[k];
+        refs_b.emplace(f, std::move(x));
+      }
+      std::vector<sbow::ImageFeatures> q_b(n);
+      for (std::size_t t = 0; t < n; ++t) {
+        q_b[t].image_width = queries[t].image_width;
+        q_b[t].image_height = queries[t].image_height;
+        q_b[t].keypoints = queries[t].keypoints;
+        q_b[t].codes = query_codes[t][k];
+      }
+      const auto [w, wo] = score_all([&](std::size_t t) -> const sbow::ImageFeatures& { return q_b[t]; },
+                                     [&](int f) { return &refs_b.at(f); },
+                                     [&](std::size_t t) -> const std::vector<int>& { return outcomes[t].references; });
+      BitsSweepRow row;
+      row.bits = projections[k].bits();
+      row.iair = eval::merged_rank_iair(w, boxes, options.rank).iair;
+      row.iair_without_motion_prior = eval::merged_rank_iair(wo, boxes, options.rank).iair;
+      row.prior_effect = eval::prior_effect(w, wo, boxes);
+      rep.iair_vs_bits.push_back(row);
+    }
+
+    if (sweep_step) {
+      FeatureSet stored_features;  // keyframes of the map: their stored features
+      for (int f : stored) stored_features.emplace(f, detector.keyframe_features(f));
+      const auto ref_of = [&](int f) -> const sbow::ImageFeatures* {
+        const auto it = stored_features.find(f);
+        return it != stored_features.end() ? &it->second : &by_frame.at(f)->features;
+      };
+      for (std::size_t s = 0; s < steps.size(); ++s) {
+        const auto [w, wo] = score_all([&](std::size_t t) -> const sbow::ImageFeatures& { return queries[t]; }, ref_of,
+                                       [&](std::size_t t) -> const std::vector<int>& { return step_refs[s][t]; });
+        KeyframeStepRow row;
+        row.step = steps[s];
+        row.iair = eval::merged_rank_iair(w, boxes, options.rank).iair;
+        row.iair_without_motion_prior = eval::merged_rank_iair(wo, boxes, options.rank).iair;
+        row.prior_effect = eval::prior_effect(w, wo, boxes);
+        for (const auto& refs : step_refs[s]) row.references_per_task += double(refs.size()) / std::max<std::size_t>(1, n);
+        rep.prior_effect_vs_keyframe_step.push_back(row);
+      }
+    }
+    rep.sweep_frames_extracted = todo.size();
+    rep.sweep_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - ts).count();
+  }
+
   const int exclusion = tasks.exclusion;
   rep.localization = eval::localization_stats(
       ranked,

@@ -10,6 +10,7 @@
 #include <cmath>
 #include <filesystem>
 #include <random>
+#include <set>
 #include <thread>
 
 #include <opencv2/imgcodecs.hpp>
@@ -161,6 +162,104 @@ TEST_CASE("ChangeDetector builds a map from a simulated loop and finds the chang
   REQUIRE(rep.iair_without_motion_prior < 0.5 * random_iair);
   REQUIRE(rep.iair < random_iair);
   REQUIRE(rep.iair_vs_r.size() == 2);
+}
+
+TEST_CASE("evaluate_tasks sweeps B and the keyframe step on the same localization", "[facade][sim]") {
+  const Dataset& d = dataset();
+  const ChangeDetector& det = built().det;
+  const eval::TaskSet tasks = eval::TaskSet::Read(d.dir + "/tasks.json");
+  const int map_bits = det.options().bits;
+  const int map_step = det.options().egomotion.keyframe_step;
+  REQUIRE(map_bits == 128);
+  // The map's keyframes are every map_step-th frame, so the sweep's step = map_step must
+  // reproduce the main result.
+  std::vector<int> every;
+  for (int f = 0; f < static_cast<int>(det.size()); f += map_step) every.push_back(f);
+  REQUIRE(det.keyframes() == every);
+
+  EvaluationOptions eo;
+  eo.max_tasks = 12;
+  eo.sweep_bits = {16, map_bits, 256};
+  eo.sweep_keyframe_step = {1, map_step, 3 * map_step};
+  std::vector<std::string> stages;
+  const EvaluationReport rep =
+      evaluate_tasks(det, tasks, d.dir, eo, [&](const std::string& s, std::size_t, std::size_t) {
+        if (stages.empty() || stages.back() != s) stages.push_back(s);
+      });
+  REQUIRE(rep.tasks == 12);
+  REQUIRE(rep.boxes > 0);
+  REQUIRE(rep.iair_vs_bits.size() == 3);
+  REQUIRE(rep.prior_effect_vs_keyframe_step.size() == 3);
+  REQUIRE(std::find(stages.begin(), stages.end(), "sweep features") != stages.end());
+  // Features of the references re-extracted from the images: at the map's own B they are
+  // exactly the stored ones.
+  const BitsSweepRow& b16 = rep.iair_vs_bits[0];
+  const BitsSweepRow& b128 = rep.iair_vs_bits[1];
+  const BitsSweepRow& b256 = rep.iair_vs_bits[2];
+  INFO("IAIR " << rep.iair << " / " << rep.iair_without_motion_prior << "; B=16 " << b16.iair << " / "
+               << b16.iair_without_motion_prior << ", B=128 " << b128.iair << ", B=256 " << b256.iair << " / "
+               << b256.iair_without_motion_prior);
+  REQUIRE(b128.bits == map_bits);
+  REQUIRE(b128.iair == rep.iair);
+  REQUIRE(b128.iair_without_motion_prior == rep.iair_without_motion_prior);
+  REQUIRE(b128.prior_effect.better == rep.prior_effect.better);
+  REQUIRE(b128.prior_effect.worse == rep.prior_effect.worse);
+  // Other code lengths change the Hamming distances, hence the ranking.
+  REQUIRE(b16.iair_without_motion_prior != b128.iair_without_motion_prior);
+  REQUIRE(b256.iair_without_motion_prior != b128.iair_without_motion_prior);
+  REQUIRE(b16.iair != b128.iair);
+
+  const KeyframeStepRow& s1 = rep.prior_effect_vs_keyframe_step[0];
+  const KeyframeStepRow& s10 = rep.prior_effect_vs_keyframe_step[1];
+  const KeyframeStepRow& s30 = rep.prior_effect_vs_keyframe_step[2];
+  INFO("step 1: " << s1.iair << " / " << s1.iair_without_motion_prior << " better " << s1.prior_effect.better
+                  << "; step 30: " << s30.iair << " / " << s30.iair_without_motion_prior);
+  REQUIRE(s10.step == map_step);
+  REQUIRE(s10.iair == rep.iair);
+  REQUIRE(s10.iair_without_motion_prior == rep.iair_without_motion_prior);
+  REQUIRE(s10.prior_effect.better == rep.prior_effect.better);
+  REQUIRE(s10.prior_effect.equal == rep.prior_effect.equal);
+  double mean_refs = 0;
+  for (const auto& t : rep.per_task) mean_refs += double(t.references.size()) / rep.per_task.size();
+  REQUIRE(s10.references_per_task == Approx(mean_refs));
+  // Denser keyframes keep more distinct references (step 1: the retrieved frames themselves).
+  REQUIRE(s1.references_per_task >= s10.references_per_task);
+  REQUIRE(s10.references_per_task >= s30.references_per_task);
+  REQUIRE(s1.references_per_task == Approx(10.0));
+  REQUIRE(s1.iair_without_motion_prior != s10.iair_without_motion_prior);
+  // Extracted: every B-sweep reference, plus the step-1 and step-30 references that are not
+  // keyframes of the map (step 30 uses only keyframes: 30 is a multiple of 10).
+  std::set<int> refs_b;
+  for (const auto& t : rep.per_task) refs_b.insert(t.references.begin(), t.references.end());
+  REQUIRE(rep.sweep_frames_extracted > refs_b.size());
+  REQUIRE(rep.sweep_ms > 0);
+
+  const Json j = rep.to_json();
+  REQUIRE(j.at("iair_vs_bits").size() == 3);
+  REQUIRE(j.at("iair_vs_bits").at(std::size_t{1}).at("B").as_int() == map_bits);
+  REQUIRE(j.at("iair_vs_bits").at(std::size_t{1}).at("iair").as_number() == rep.iair);
+  for (const char* k : {"step", "better_share", "better", "worse", "equal", "iair", "iair_without_motion_prior"})
+    REQUIRE(j.at("prior_effect_vs_keyframe_step").at(std::size_t{0}).contains(k));
+
+  SECTION("bad sweep values and a wrong image folder are refused") {
+    EvaluationOptions bad;
+    bad.max_tasks = 1;
+    bad.sweep_bits = {8};
+    REQUIRE_THROWS_WITH(evaluate_tasks(det, tasks, d.dir, bad), Catch::Contains("got 8"));
+    bad.sweep_bits = {};
+    bad.sweep_keyframe_step = {0};
+    REQUIRE_THROWS_WITH(evaluate_tasks(det, tasks, d.dir, bad), Catch::Contains("got 0"));
+    // The map's images must come from a sequence of the map's length.
+    const std::string other = test::temp_dir("facade_sweep_images");
+    std::filesystem::create_directories(other + "/images");
+    for (int i = 0; i < 3; ++i)
+      std::filesystem::copy_file(Sequence::Open(d.dir)->frame(i).image_path,
+                                 other + "/images/" + std::to_string(100000 + i) + ".png",
+                                 std::filesystem::copy_options::overwrite_existing);
+    bad.sweep_keyframe_step = {1};
+    bad.map_sequence = other;
+    REQUIRE_THROWS_WITH(evaluate_tasks(det, tasks, d.dir, bad), Catch::Contains("3 frames"));
+  }
 }
 
 TEST_CASE("ChangeDetector save and load, concurrency and bad queries", "[facade][sim]") {
