@@ -75,14 +75,23 @@ BolcfOptions BolcfOptions::from_config_file(const std::string& path) {
   }
   CHANGEDET_IO_CHECK(fs.isOpened(), path << ": cannot open the config");
   BolcfOptions o;
-  const cv::FileNode root = fs["bolcf"];
+  // fs["bolcf"] asserts unless the top level is a mapping (fuzz_options finding).
+  const cv::FileNode top = fs.root();
+  if (top.empty() || top.isNone()) return o;
+  CHANGEDET_IO_CHECK(top.isMap(), path << ": expected a mapping at the top of the config");
+  const cv::FileNode root = top["bolcf"];
   if (root.empty() || root.isNone()) return o;
   CHANGEDET_CHECK(root.isMap(), path << ": 'bolcf' must be a mapping");
   Json features = o.features.to_json();
   for (auto it = root.begin(); it != root.end(); ++it) {
     const cv::FileNode n = *it;
     const std::string key = n.name();
-    const Json v = file_node_to_json(n, key);
+    Json v;
+    try {
+      v = file_node_to_json(n, key);
+    } catch (const cv::Exception& e) {
+      CHANGEDET_IO_CHECK(false, path << ": cannot read bolcf option '" << key << "': " << e.what());
+    }
     if (key == "words") o.vocabulary.words = static_cast<int>(v.as_int());
     else if (key == "branching") o.vocabulary.branching = static_cast<int>(v.as_int());
     else if (key == "iterations") o.vocabulary.iterations = static_cast<int>(v.as_int());

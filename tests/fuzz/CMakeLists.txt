@@ -49,3 +49,9 @@ if(NOT CHANGEDET_BUILD_FUZZERS)
   add_test(NAME "fuzz-replay: make seed corpus" COMMAND fuzz_make_corpus ${CHANGEDET_FUZZ_SEEDS_DIR})
   set_tests_properties("fuzz-replay: make seed corpus" PROPERTIES LABELS cpp FIXTURES_SETUP fuzz_seeds)
 endif()
+
+# Unit tests of the fixes for what the fuzzers found (each input is also in regressions/).
+if(CHANGEDET_BUILD_TESTS)
+  changedet_add_test(fuzz_findings SOURCES ${PROJECT_SOURCE_DIR}/tests/cpp/test_fuzz_findings.cpp
+                     MODULES core egomotion motion_prior bolcf sbow evaluation)
+endif()

@@ -1,0 +1,1 @@
+%YAML:1.ode>"every_n"</keyframe1.:
