@@ -25,7 +25,11 @@ struct Lighting {
   double sun_azimuth_deg = 35;     ///< sun heading in the ground plane (0 = world +z, 90 = +x)
   double sun_elevation_deg = 40;   ///< above the horizon
   double ambient = 0.6;            ///< share of the light that is not direct sun (0..1)
-  bool shadows = false;            ///< cast sun shadows: not implemented yet; true is rejected by check()
+  /// Cast sun shadows: every solid (buildings, walls, poles, signs, trees with their foliage,
+  /// kerbs, parked and moving cars, pedestrians) shadows every surface; shadowed points get
+  /// only the ambient share. Soft edges (sun disc penumbra, filtered over the pixel footprint).
+  /// Ground truth (depth, ids, boxes) does not depend on it.
+  bool shadows = false;
 
   void check() const;
 };
@@ -49,8 +53,8 @@ struct Options {
   double roll_jitter_deg = 0.2;
   double lateral_jitter = 0.15;   ///< metres
   double noise_sigma = 1.0;       ///< sensor noise, grey levels (deterministic per frame)
-  /// Per traversal (pair: [map, query]) or per lap (loop). Empty: built-in defaults
-  /// (a clear day, then an overcast darker one, ...).
+  /// Per traversal (pair: [map, query]) or per lap (loop; used cyclically). Empty: the
+  /// built-in default_lighting() (clear day with shadows, overcast without, noon, evening).
   std::vector<Lighting> lighting;
   int parked_cars = 60;           ///< parking slots along the kerbs
   double parked_presence = 0.6;   ///< probability a slot is occupied during one visit
@@ -171,6 +175,12 @@ class Simulator {
 /// Convenience: Simulator(options).write(dir).
 SimulationStats simulate(const Options& options, const std::string& dir,
                          const std::function<void(std::size_t, std::size_t)>& progress = {});
+
+/// The built-in lighting cycle used when Options::lighting is empty: a clear day (sun at
+/// azimuth 35, elevation 40, shadows), an overcast darker day (ambient 0.8, no shadows), a
+/// bright noon (elevation 60, shadows) and an evening (elevation 12, long shadows). Pair
+/// mode uses the first two (map: clear day, query: overcast).
+std::vector<Lighting> default_lighting();
 
 Mode mode_from_string(const std::string& s);  ///< "loop" or "pair"; throws otherwise
 std::string to_string(Mode m);

@@ -141,7 +141,27 @@ struct Quad {
   SurfaceKind kind = SurfaceKind::Facade;
   int owner = -1;          // building index or object id
   int surface = -1;        // surface id (static quads), -2 for objects
-  int casts_shadow = 1;
+  int caster = -1;         // the shadow caster this face belongs to (World::casters, or its
+                           // model's casters for object quads); -1: casts no shadow
+};
+
+/// A solid that casts sun shadows: a box (centre, three orthogonal half-axis vectors) or a
+/// parallelogram (corner `centre`, edges axis[0], axis[1]; optionally alpha-tested by a
+/// texture with the quad's texture mapping). Both are zonotopes: their projection along
+/// the sun is the centrally symmetric polygon spanned by the (projected) edge vectors.
+struct Caster {
+  bool box = true;
+  Eigen::Vector3d centre = Eigen::Vector3d::Zero();
+  Eigen::Vector3d axis[3] = {Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero()};
+  int alpha_texture = -1;  // parallelogram: texels with alpha < 128 let the sun through
+  float s0 = 0, su = 1, sv = 0, t0 = 0, tu = 0, tv = 1;
+
+  /// Box from x0..x1, y_top..y_bottom, z0..z1 (axis-aligned in its frame).
+  static Caster Box(double x0, double x1, double y_top, double y_bottom, double z0, double z1);
+  /// Parallelogram caster of a quad (its texture's alpha if alpha-tested).
+  static Caster FromQuad(const Quad& q, bool alpha_tested);
+  /// The same solid moved by a rotation and a translation.
+  Caster transformed(const Eigen::Matrix3d& R, const Eigen::Vector3d& t) const;
 };
 
 /// Adds the 4 side faces (and optionally the top) of an axis-aligned-in-heading box.
@@ -156,6 +176,7 @@ struct BoxFaces {
 /// One object kind's geometry in its local frame (x right, y down, z forward; ground y = 0).
 struct ObjectModel {
   std::vector<Quad> quads;
+  std::vector<Caster> casters;  // local frame; Quad::caster indexes these
   double half_length = 0, half_width = 0, height = 0;
 };
 
@@ -184,6 +205,7 @@ struct World {
   double ground_y = 1.65;  // y of the road plane (y points down; camera at y ~ 0)
   std::vector<std::shared_ptr<Texture>> textures;
   std::vector<Quad> quads;        // static world
+  std::vector<Caster> casters;    // static shadow casters (buildings, walls, poles, signs, trees, kerbs)
   std::vector<Building> buildings;
   std::vector<ObjectModel> models;
   std::vector<Object> objects;
@@ -193,11 +215,71 @@ struct World {
   static World Generate(const Options& o);
 };
 
+// ---- sun shadows (shadows.cpp) ------------------------------------------------------------------
+/// A caster projected along the sun onto the light plane (basis e1, e2 perpendicular to
+/// the sun direction L): a zonotope = the intersection of m <= 3 slabs |n_j . (p - c)| <= H_j,
+/// and its depth range along L.
+struct ShadowPrim {
+  float cx = 0, cy = 0;
+  float ex = 0, ey = 0;  // half extents of its bounding box along e1, e2
+  float nx[3] = {0, 0, 0}, ny[3] = {0, 0, 0}, H[3] = {0, 0, 0};
+  int m = 0;
+  double dmin = 0, dmax = 0;
+  int caster = -1;
+};
+
+/// Casters binned by the light-plane cells their (widened) projections overlap.
+struct ShadowGrid {
+  double a0 = 0, b0 = 0, cell = 1;
+  int nx = 0, ny = 0;
+  std::vector<int> start;  // CSR: items of cell i are items[start[i] .. start[i + 1])
+  std::vector<int> items;
+  void build(const std::vector<ShadowPrim>& prims, double margin, double cell_size);
+};
+
+/// One sun direction's view of a set of casters.
+struct ShadowScene {
+  Eigen::Vector3d L = Eigen::Vector3d(0, -1, 0), e1 = Eigen::Vector3d(1, 0, 0), e2 = Eigen::Vector3d(0, 0, 1);
+  const std::vector<Caster>* casters = nullptr;
+  const World* world = nullptr;  // alpha textures
+  std::vector<ShadowPrim> prims;
+  ShadowGrid grid;
+
+  /// Projects the casters along the sun (unit vector towards it) and bins them. The
+  /// caster list must outlive the scene.
+  static std::shared_ptr<ShadowScene> Make(const World& world, const std::vector<Caster>& casters,
+                                           const Eigen::Vector3d& towards_sun);
+  /// Light-plane basis of a sun direction (e1 horizontal).
+  static void basis(const Eigen::Vector3d& L, Eigen::Vector3d& e1, Eigen::Vector3d& e2);
+  /// The grid cell of light-plane point (a, b); -1 when no caster projects there.
+  int cell_at(double a, double b) const {
+    if (grid.nx == 0) return -1;
+    const double fa = (a - grid.a0) / grid.cell, fb = (b - grid.b0) / grid.cell;
+    if (!(fa >= 0 && fb >= 0 && fa < grid.nx && fb < grid.ny)) return -1;
+    const int c = static_cast<int>(fb) * grid.nx + static_cast<int>(fa);
+    return grid.start[c] < grid.start[c + 1] ? c : -1;
+  }
+  /// Lowers `vis` (share of the sun disc seen, 1 = lit) for the world point P in cell
+  /// cell_at(a, b), with light-plane coordinates (a, b) and depth d = L . P, filtered over
+  /// `footprint` metres of the light plane; caster `own` (the receiving solid) is skipped.
+  void visibility(int cell, const Eigen::Vector3d& P, double a, double b, double d, double footprint, int own, float& vis) const;
+};
+
+/// Half-width cap of the shadow-edge filter (metres in the light plane); casters are binned
+/// with this margin, so wider footprints (distant, grazing surfaces) are filtered at this width.
+constexpr double kShadowFilterHalfCap = 0.4;
+/// Angular radius of the sun (radians): penumbra width = 2 tan(r) x distance to the caster.
+constexpr double kSunAngularRadius = 0.00466;
+
 // ---- rendering -------------------------------------------------------------------------------
 struct LightState {
   double gain = 1, gamma = 1, ambient = 0.6;
   Eigen::Vector3d sun_dir = Eigen::Vector3d(0, -1, 0);  // towards the sun (world, y down)
-  bool shadows = false;
+  /// Cast shadows (null: none): the static casters seen from sun_dir, and the share of the
+  /// sun they take where they cover it fully (1; less while loop-mode laps with and without
+  /// shadows blend, so that shadows fade in and out).
+  std::shared_ptr<const ShadowScene> shadows;
+  double shadow_weight = 1;
 };
 
 struct ObjectInstance {

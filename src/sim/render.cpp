@@ -26,7 +26,9 @@ struct Prepared {
   std::array<cv::Point2d, 8> poly;
   int npoly = 0;
   int y0 = 0, y1 = -1;  // rows covered (inclusive)
-  float shade = 1;
+  float shade = 1;      // Lambert shading in full sun
+  float shade_ambient = 1, shade_sun = 0;  // shade = shade_ambient + shade_sun (x the visible share of the sun)
+  int caster_static = -1, caster_object = -1;  // the solid this face belongs to (skipped by its own shadow test)
   int object = -1;      // object id
   int object_slot = -1; // index into the frame's object list
   int surface = -1;
@@ -104,20 +106,42 @@ RenderedFrame render(const RenderInput& in) {
   const Eigen::Matrix3d Rwc = in.pose.R.transpose();
   const Eigen::Vector3d C = in.pose.t;
 
-  // Object quads in world coordinates.
+  // Object quads and shadow casters in world coordinates.
   std::vector<Quad> object_quads;
   std::vector<int> object_quad_owner;  // slot into in.objects
+  std::vector<Caster> object_casters;
   for (std::size_t k = 0; k < in.objects.size(); ++k) {
     const ObjectInstance& oi = in.objects[k];
-    for (const Quad& mq : world.models[oi.model].quads) {
+    const ObjectModel& model = world.models[oi.model];
+    const int base = static_cast<int>(object_casters.size());
+    for (const Caster& c : model.casters) object_casters.push_back(c.transformed(oi.R, oi.t));
+    for (const Quad& mq : model.quads) {
       Quad q = mq;
       q.O = oi.R * mq.O + oi.t;
       q.U = oi.R * mq.U;
       q.V = oi.R * mq.V;
       q.owner = oi.id;
+      q.caster = mq.caster >= 0 ? base + mq.caster : -1;
       object_quads.push_back(q);
       object_quad_owner.push_back(static_cast<int>(k));
     }
+  }
+  // Shadows of this frame: the static casters' scene (built once per sun) and the objects'
+  // scene (built here, they move); the light-plane basis in camera coordinates.
+  const bool shadows = in.light.shadows && in.light.shadow_weight > 0;
+  const ShadowScene* statics = shadows ? in.light.shadows.get() : nullptr;
+  std::shared_ptr<ShadowScene> movers;
+  const float shadow_weight = static_cast<float>(std::min(1.0, in.light.shadow_weight));
+  Eigen::Vector3d e1c, e2c, Lc;  // light-plane basis and sun direction in camera coordinates
+  double aC = 0, bC = 0, dC = 0;  // the camera centre's light-plane coordinates and depth
+  if (shadows) {
+    movers = ShadowScene::Make(world, object_casters, statics->L);
+    e1c = Rwc * statics->e1;
+    e2c = Rwc * statics->e2;
+    Lc = Rwc * statics->L;
+    aC = statics->e1.dot(C);
+    bC = statics->e2.dot(C);
+    dC = statics->L.dot(C);
   }
 
   const double norm_shade = in.light.ambient + (1 - in.light.ambient) * 0.7;
@@ -184,6 +208,9 @@ RenderedFrame render(const RenderInput& in) {
     else n_world = n_world;
     const double lam = std::max(0.0, n_world.dot(in.light.sun_dir));
     p.shade = static_cast<float>((in.light.ambient + (1 - in.light.ambient) * lam) / norm_shade);
+    p.shade_ambient = static_cast<float>(in.light.ambient / norm_shade);
+    p.shade_sun = static_cast<float>((1 - in.light.ambient) * lam / norm_shade);
+    (slot >= 0 ? p.caster_object : p.caster_static) = q.caster;
     p.object = slot >= 0 ? in.objects[slot].id : -1;
     p.object_slot = slot;
     p.surface = q.surface;
@@ -225,6 +252,9 @@ RenderedFrame render(const RenderInput& in) {
 
   cv::parallel_for_(cv::Range(0, nbands), [&](const cv::Range& range) {
     std::vector<std::pair<int, int>> spans;
+    // Deferred shading: per pixel of the band, the prepared face drawn there and its detail factor.
+    std::vector<int> pix_face(static_cast<std::size_t>(W) * kBand);
+    std::vector<float> pix_detail(static_cast<std::size_t>(W) * kBand);
     for (int band = range.start; band < range.end; ++band) {
       const int r0 = band * kBand, r1 = std::min(H, r0 + kBand);
       for (int y = r0; y < r1; ++y) {
@@ -237,7 +267,8 @@ RenderedFrame render(const RenderInput& in) {
           sid[x] = -1;
         }
       }
-      for (const Prepared& p : prep) {
+      for (std::size_t pi = 0; pi < prep.size(); ++pi) {
+        const Prepared& p = prep[pi];
         if (p.y1 < r0 || p.y0 >= r1) continue;
         const Quad& q = *p.q;
         const Texture& tex = *p.tex;
@@ -254,6 +285,8 @@ RenderedFrame render(const RenderInput& in) {
           int* oid = out.object_ids.ptr<int>(y);
           int* sid = out.surface_ids.ptr<int>(y);
           cv::Vec3f* cr = color.ptr<cv::Vec3f>(y);
+          int* face = pix_face.data() + static_cast<std::size_t>(y - r0) * W;
+          float* det = pix_detail.data() + static_cast<std::size_t>(y - r0) * W;
           for (int x = xa; x <= xb; ++x) {
             const double den = p.Ad * x + p.Bd * y + p.Cd;
             if (std::abs(den) < 1e-15) continue;
@@ -277,26 +310,57 @@ RenderedFrame render(const RenderInput& in) {
             float c[4];
             sample_aniso(tex, s, t, lx, ly, Sx, Tx, Sy, Ty, c);
             if (tex.alpha_test && c[3] < 128.f) continue;
-            float f = p.shade;
+            float f = 1.f;
             if (q.du > 0 && q.detail_strength > 0) {
               const double ddx = std::hypot(q.du * dudx * dw, q.dv * dvdx * dh), ddy = std::hypot(q.du * dudy * dw, q.dv * dvdy * dh);
               float d[4];
               sample_trilinear(detail, static_cast<float>(u * q.du), static_cast<float>(v * q.dv), static_cast<float>(std::max(ddx, ddy)), d);
-              f *= 1.f + q.detail_strength * (d[0] - 128.f) / 100.f;
+              f = 1.f + q.detail_strength * (d[0] - 128.f) / 100.f;
             }
             zr[x] = static_cast<float>(zz);
             oid[x] = p.object;
             sid[x] = p.surface;
-            cr[x] = cv::Vec3f(c[0] * f, c[1] * f, c[2] * f);
+            face[x] = static_cast<int>(pi);
+            det[x] = f;
+            cr[x] = cv::Vec3f(c[0], c[1], c[2]);
           }
         }
       }
-      // Sky, tone curve, noise.
+      // Shading (sun, shadows, detail), sky, tone curve, noise.
       for (int y = r0; y < r1; ++y) {
         const float* zr = out.depth.ptr<float>(y);
         cv::Vec3f* cr = color.ptr<cv::Vec3f>(y);
+        const int* face = pix_face.data() + static_cast<std::size_t>(y - r0) * W;
+        const float* det = pix_detail.data() + static_cast<std::size_t>(y - r0) * W;
         for (int x = 0; x < W; ++x) {
-          if (std::isinf(zr[x])) {
+          if (!std::isinf(zr[x])) {
+            const Prepared& p = prep[face[x]];
+            float shade = p.shade;
+            if (shadows && p.shade_sun > 0) {
+              // The surface point at the pixel centre (camera ray r times depth z, from the
+              // face's plane) in light-plane coordinates.
+              const double den = p.Ad * x + p.Bd * y + p.Cd, z = p.zn / den;
+              const double rx = (x - K.cx) / K.fx, ry = (y - K.cy) / K.fy;
+              const double r1 = e1c.x() * rx + e1c.y() * ry + e1c.z(), r2 = e2c.x() * rx + e2c.y() * ry + e2c.z();
+              const double a = aC + z * r1, b = bC + z * r2;
+              const int cs = statics->cell_at(a, b), co = movers->cell_at(a, b);
+              if (cs >= 0 || co >= 0) {  // some caster projects near this point
+                const double d = dC + z * (Lc.x() * rx + Lc.y() * ry + Lc.z());
+                // the pixel's footprint in the light plane: derivatives of (a, b) along the image axes
+                const double zx = -z * p.Ad / den, zy = -z * p.Bd / den;  // dz/dx, dz/dy
+                const double ax = zx * r1 + z * e1c.x() / K.fx, bx = zx * r2 + z * e2c.x() / K.fx;
+                const double ay = zy * r1 + z * e1c.y() / K.fy, by = zy * r2 + z * e2c.y() / K.fy;
+                const double footprint = std::sqrt(std::max(ax * ax + bx * bx, ay * ay + by * by));
+                const Eigen::Vector3d P = C + Rcw * Eigen::Vector3d(z * rx, z * ry, z);
+                float vis = 1.f;
+                statics->visibility(cs, P, a, b, d, footprint, p.caster_static, vis);
+                movers->visibility(co, P, a, b, d, footprint, p.caster_object, vis);
+                if (vis < 1.f) shade = p.shade_ambient + p.shade_sun * (1.f - shadow_weight * (1.f - vis));
+              }
+            }
+            const float f = shade * det[x];
+            cr[x] = cv::Vec3f(cr[x][0] * f, cr[x][1] * f, cr[x][2] * f);
+          } else {
             Eigen::Vector3d d = Rcw * Eigen::Vector3d((x - K.cx) / K.fx, (y - K.cy) / K.fy, 1.0);
             d.normalize();
             const double elev = std::asin(std::clamp(-d.y(), -1.0, 1.0));

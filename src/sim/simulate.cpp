@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <mutex>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -41,27 +42,6 @@ Eigen::Matrix3d rot_z(double a) {
   return R;
 }
 
-std::vector<Lighting> default_lighting() {
-  std::vector<Lighting> l(4);
-  l[0] = Lighting{};  // clear day
-  l[1].gain = 0.72;   // overcast, flatter and darker, sun from the other side
-  l[1].gamma = 1.1;
-  l[1].sun_azimuth_deg = 210;
-  l[1].sun_elevation_deg = 25;
-  l[1].ambient = 0.8;
-  l[2].gain = 1.12;  // bright noon
-  l[2].gamma = 0.92;
-  l[2].sun_azimuth_deg = 120;
-  l[2].sun_elevation_deg = 60;
-  l[2].ambient = 0.5;
-  l[3].gain = 0.7;  // evening
-  l[3].gamma = 1.3;
-  l[3].sun_azimuth_deg = 290;
-  l[3].sun_elevation_deg = 12;
-  l[3].ambient = 0.65;
-  return l;
-}
-
 Json box_json(const Box& b) {
   return Json(std::vector<double>{std::round(b.x0), std::round(b.y0), std::round(b.x1), std::round(b.y1)});
 }
@@ -77,6 +57,30 @@ const char* class_name(ObjectClass c) {
 
 }  // namespace
 
+std::vector<Lighting> default_lighting() {
+  std::vector<Lighting> l(4);
+  l[0] = Lighting{};  // clear day, with cast shadows
+  l[0].shadows = true;
+  l[1].gain = 0.72;   // overcast, flatter and darker, sun from the other side; no cast shadows
+  l[1].gamma = 1.1;
+  l[1].sun_azimuth_deg = 210;
+  l[1].sun_elevation_deg = 25;
+  l[1].ambient = 0.8;
+  l[2].gain = 1.12;  // bright noon, short shadows
+  l[2].gamma = 0.92;
+  l[2].sun_azimuth_deg = 120;
+  l[2].sun_elevation_deg = 60;
+  l[2].ambient = 0.5;
+  l[2].shadows = true;
+  l[3].gain = 0.7;  // evening, low sun: long shadows fill most of the streets
+  l[3].gamma = 1.3;
+  l[3].sun_azimuth_deg = 290;
+  l[3].sun_elevation_deg = 12;
+  l[3].ambient = 0.65;
+  l[3].shadows = true;
+  return l;
+}
+
 void Lighting::check() const {
   CHANGEDET_CHECK(std::isfinite(gain) && gain > 0 && gain <= 10, "Lighting.gain must be in (0, 10], got " << gain);
   CHANGEDET_CHECK(std::isfinite(gamma) && gamma >= 0.2 && gamma <= 5, "Lighting.gamma must be in [0.2, 5], got " << gamma);
@@ -84,7 +88,6 @@ void Lighting::check() const {
   CHANGEDET_CHECK(std::isfinite(sun_elevation_deg) && sun_elevation_deg >= 0 && sun_elevation_deg <= 90,
                   "Lighting.sun_elevation_deg must be in [0, 90], got " << sun_elevation_deg);
   CHANGEDET_CHECK(std::isfinite(ambient) && ambient >= 0 && ambient <= 1, "Lighting.ambient must be in [0, 1], got " << ambient);
-  CHANGEDET_CHECK(!shadows, "Lighting.shadows: cast shadows are not implemented yet (set shadows = false)");
 }
 
 void Options::check() const {
@@ -142,6 +145,23 @@ struct Simulator::Impl {
   };
   std::vector<Traj> traj;
   std::vector<Lighting> lights;
+  // The static casters seen from each lighting's sun, built on first use (any thread).
+  struct LazyScene {
+    std::once_flag once;
+    std::shared_ptr<const ShadowScene> scene;
+  };
+  std::unique_ptr<LazyScene[]> scenes;
+
+  static Eigen::Vector3d towards_sun(const Lighting& l) {
+    const double az = rad(l.sun_azimuth_deg), el = rad(l.sun_elevation_deg);
+    return Eigen::Vector3d(std::cos(el) * std::sin(az), -std::sin(el), std::cos(el) * std::cos(az));
+  }
+
+  std::shared_ptr<const ShadowScene> shadow_scene(std::size_t k) const {
+    LazyScene& ls = scenes[k];
+    std::call_once(ls.once, [&] { ls.scene = ShadowScene::Make(world, world.casters, towards_sun(lights[k])); });
+    return ls.scene;
+  }
 
   double lateral_of(int trav, double t) const {
     const std::uint64_t k = hash_combine(o.seed, 0x1A7ull + trav);
@@ -259,44 +279,73 @@ struct Simulator::Impl {
     return out;
   }
 
-  Lighting lighting_at(int tr, int frame) const {
-    if (o.mode == Mode::Pair) return lights[std::min<std::size_t>(tr, lights.size() - 1) % lights.size()];
+  /// The lighting of a frame: pair mode: its traversal's; loop mode: its lap's, blended
+  /// into the next lap's over the last 15 % of the lap. a, b: indices into lights; w: weight of b.
+  void lap_blend(int tr, int frame, std::size_t& a, std::size_t& b, double& w) const {
+    if (o.mode == Mode::Pair) {
+      a = b = std::min<std::size_t>(tr, lights.size() - 1) % lights.size();
+      w = 0;
+      return;
+    }
     const double lap = traj[0].s[frame] / world.route.length;
     const int k = static_cast<int>(std::floor(lap));
     const double frac = lap - k;
-    const Lighting& a = lights[k % lights.size()];
-    const Lighting& b = lights[(k + 1) % lights.size()];
-    // blend over the last 15 % of a lap
-    double w = std::clamp((frac - 0.85) / 0.15, 0.0, 1.0);
+    a = static_cast<std::size_t>(k) % lights.size();
+    b = static_cast<std::size_t>(k + 1) % lights.size();
+    w = std::clamp((frac - 0.85) / 0.15, 0.0, 1.0);
     w = w * w * (3 - 2 * w);
+  }
+
+  Lighting lighting_at(int tr, int frame) const {
+    std::size_t ia, ib;
+    double w;
+    lap_blend(tr, frame, ia, ib, w);
+    const Lighting& a = lights[ia];
+    const Lighting& b = lights[ib];
     Lighting l;
     l.gain = a.gain + w * (b.gain - a.gain);
     l.gamma = a.gamma + w * (b.gamma - a.gamma);
     l.sun_azimuth_deg = a.sun_azimuth_deg + w * (b.sun_azimuth_deg - a.sun_azimuth_deg);
     l.sun_elevation_deg = a.sun_elevation_deg + w * (b.sun_elevation_deg - a.sun_elevation_deg);
     l.ambient = a.ambient + w * (b.ambient - a.ambient);
-    l.shadows = w < 0.5 ? a.shadows : b.shadows;
+    l.shadows = w < 0.5 ? a.shadows : b.shadows;  // the nearer lap's (the renderer cross-fades them)
     return l;
   }
 
-  LightState light_state(const Lighting& l) const {
+  LightState light_state(int tr, int frame) const {
+    const Lighting l = lighting_at(tr, frame);
     LightState s;
     s.gain = l.gain;
     s.gamma = l.gamma;
     s.ambient = l.ambient;
-    const double az = rad(l.sun_azimuth_deg), el = rad(l.sun_elevation_deg);
-    s.sun_dir = Eigen::Vector3d(std::cos(el) * std::sin(az), -std::sin(el), std::cos(el) * std::cos(az));
-    s.shadows = l.shadows;
+    s.sun_dir = towards_sun(l);
+    // Shadows from the (blended) sun; while a lap with shadows blends into one without (or
+    // back), weighted, so that they fade instead of jumping. The static casters' scene of each
+    // lighting is built once; in blends the sun moves every frame, and the scene (< 1 ms) is
+    // built for the frame.
+    std::size_t ia, ib;
+    double w;
+    lap_blend(tr, frame, ia, ib, w);
+    const double share = (lights[ia].shadows ? 1 - w : 0.0) + (lights[ib].shadows ? w : 0.0);
+    if (share > 0) {
+      if (w <= 0)
+        s.shadows = shadow_scene(ia);
+      else if (w >= 1)
+        s.shadows = shadow_scene(ib);
+      else
+        s.shadows = ShadowScene::Make(world, world.casters, s.sun_dir);
+      s.shadow_weight = share;
+    }
     return s;
   }
 
-  RenderedFrame render_full(const Pose& pose, double t, int tr, const Lighting& l, std::uint64_t noise_key) const {
+  RenderedFrame render_full(const Pose& pose, double t, int tr, const LightState& light, std::uint64_t noise_key) const {
     RenderInput in;
     in.world = &world;
     in.K = K;
     in.pose = pose;
     in.objects = instances(t, tr, pose.t);
-    in.light = light_state(l);
+    in.light = light;
     in.noise_sigma = o.noise_sigma;
     in.noise_key = noise_key;
     RenderedFrame f = detail::render(in);
@@ -318,6 +367,7 @@ Simulator::Simulator(const Options& options) : impl_(std::make_unique<Impl>()) {
                          options.cy < 0 ? options.height / 2.0 : options.cy, options.width, options.height);
   m.world = World::Generate(options);
   m.lights = options.lighting.empty() ? default_lighting() : options.lighting;
+  m.scenes = std::make_unique<Impl::LazyScene[]>(m.lights.size());
   m.build_trajectories();
   for (const Quad& q : m.world.quads) {
     Surface s;
@@ -364,7 +414,7 @@ Lighting Simulator::lighting(int traversal, int frame) const {
 RenderedFrame Simulator::render(int traversal, int frame) const {
   check_frame(*this, traversal, frame);
   const Impl& m = *impl_;
-  return m.render_full(m.traj[traversal].poses[frame], m.traj[traversal].t[frame], traversal, m.lighting_at(traversal, frame),
+  return m.render_full(m.traj[traversal].poses[frame], m.traj[traversal].t[frame], traversal, m.light_state(traversal, frame),
                        hash_combine(m.o.seed, static_cast<std::uint64_t>(traversal) * 1000003ull + static_cast<std::uint64_t>(frame)));
 }
 
@@ -374,7 +424,7 @@ RenderedFrame Simulator::render_at(const Pose& pose, double t, int traversal) co
   CHANGEDET_CHECK(traversal >= 0 && traversal < traversals(), "sim render_at: traversal " << traversal << " out of range");
   const Impl& m = *impl_;
   const int nearest = std::clamp(static_cast<int>(std::lround((t - m.traj[traversal].t0) * m.o.fps)), 0, m.o.frames - 1);
-  return m.render_full(pose, t, traversal, m.lighting_at(traversal, nearest), hash_combine(m.o.seed, std::hash<double>()(t)));
+  return m.render_full(pose, t, traversal, m.light_state(traversal, nearest), hash_combine(m.o.seed, std::hash<double>()(t)));
 }
 
 std::optional<Eigen::Vector3d> Simulator::object_position(int id, double t, int traversal) const {

@@ -234,6 +234,10 @@ World World::Generate(const Options& o) {
   for (int k = 0; k < 2; ++k) metal_tex.push_back(add_texture(tf.metal(700 + k), true));
   for (int k = 0; k < 12; ++k) sign_tex.push_back(add_texture(tf.sign(800 + k), false));
 
+  auto add_caster = [&w](const Caster& c) {
+    w.casters.push_back(c);
+    return static_cast<int>(w.casters.size()) - 1;
+  };
   auto push = [&w](Quad q, SurfaceKind kind, int owner = -1) {
     q.kind = kind;
     q.owner = owner;
@@ -334,6 +338,13 @@ World World::Generate(const Options& o) {
         q.tv = 0.24f;
         q.du = static_cast<float>(ds / 2.0);
         q.dv = 0.1f;
+        // The raised sidewalk's edge shades the gutter. Lengthened by 5 cm at both ends so that
+        // the pieces' shadows overlap (abutting soft edges would leave a faint seam).
+        Caster kerb = Caster::FromQuad(q, false);
+        const Eigen::Vector3d ext = 0.05 * q.U.normalized();
+        kerb.centre -= ext;
+        kerb.axis[0] += 2 * ext;
+        q.caster = add_caster(kerb);
         push(q, SurfaceKind::Sidewalk);
       }
     }
@@ -401,8 +412,10 @@ World World::Generate(const Options& o) {
         const double s = seg.s0 + a;
         const Eigen::Vector3d base = cross(s, side * (w.road_half + 0.45), walk_y);
         const int mt = metal_tex[rng.integer(0, 1)];
+        const int pole_caster = add_caster(Caster::Box(-0.07, 0.07, -6.0, 0.0, -0.07, 0.07).transformed(Eigen::Matrix3d::Identity(), base));
         for (Quad q : box_quads(-0.07, 0.07, -6.0, 0.0, -0.07, 0.07, false)) {
           q.O += base;
+          q.caster = pole_caster;
           q.texture = mt;
           q.du = 0.2f;
           q.dv = 3.0f;
@@ -429,6 +442,7 @@ World World::Generate(const Options& o) {
           q.du = 0.5f;
           q.dv = 0.5f;
           q.detail_strength = 0.1f;
+          q.caster = add_caster(Caster::FromQuad(q, false));
           push(q, SurfaceKind::Sign);
         }
       }
@@ -439,8 +453,11 @@ World World::Generate(const Options& o) {
           const Eigen::Vector3d base = cross(s, side * (w.road_half + 1.3), walk_y);
           const int bt = bark_tex[rng.integer(0, 2)];
           const double th = rng.uniform(2.4, 3.2);
+          const int trunk_caster =
+              add_caster(Caster::Box(-0.14, 0.14, -th - 0.5, 0.0, -0.14, 0.14).transformed(Eigen::Matrix3d::Identity(), base));
           for (Quad q : box_quads(-0.14, 0.14, -th - 0.5, 0.0, -0.14, 0.14, false)) {
             q.O += base;
+            q.caster = trunk_caster;
             q.texture = bt;
             q.su = 1;
             q.tv = 1;
@@ -464,6 +481,7 @@ World World::Generate(const Options& o) {
             q.du = 3;
             q.dv = 3;
             q.detail_strength = 0.25f;
+            q.caster = add_caster(Caster::FromQuad(q, true));  // dappled: the foliage's alpha
             push(q, SurfaceKind::Tree);
           }
         }
@@ -500,6 +518,7 @@ World World::Generate(const Options& o) {
               q.two_sided = true;
               q.du = static_cast<float>(len / 1.5);
               q.dv = static_cast<float>(hgt / 1.5);
+              q.caster = add_caster(Caster::FromQuad(q, false));
               push(q, SurfaceKind::Wall);
             }
           }
@@ -539,12 +558,19 @@ World World::Generate(const Options& o) {
           w.buildings.push_back(b);
           const double ytop = gy - tinfo.h;
           const Eigen::Vector3d centre3 = (f0 + f1 + b0 + b1) / 4;
+          Caster solid;  // the building as one box (its four walls share it)
+          solid.centre = centre3 + Eigen::Vector3d(0, -tinfo.h / 2, 0);
+          solid.axis[0] = (f1 - f0) / 2;
+          solid.axis[1] = (b0 - f0) / 2;
+          solid.axis[2] = Eigen::Vector3d(0, -tinfo.h / 2, 0);
+          const int building_caster = add_caster(solid);
           const Eigen::Vector3d corners[4] = {f0, f1, b1, b0};
           for (int e = 0; e < 4; ++e) {
             const Eigen::Vector3d A = corners[e], B = corners[(e + 1) % 4];
             Eigen::Vector3d outward = (A + B) / 2 - centre3;
             outward.y() = 0;
             Quad q = wall_quad(A, B, ytop, gy, outward.normalized());
+            q.caster = building_caster;
             const double len = (B - A).norm();
             if (e == 0) {
               q.texture = -1;  // filled below
@@ -607,7 +633,9 @@ World World::Generate(const Options& o) {
     m.half_width = hw;
     m.height = 1.45;
     // lower body
+    m.casters.push_back(Caster::Box(-hw, hw, -0.95, -0.25, -hl, hl));
     auto body = box_quads(-hw, hw, -0.95, -0.25, -hl, hl, true);
+    for (auto& q : body) q.caster = 0;
     body[0].texture = ti[1];
     body[1].texture = ti[2];
     body[2].texture = ti[0];
@@ -615,7 +643,9 @@ World World::Generate(const Options& o) {
     body[4].texture = ti[6];
     for (auto& q : body) m.quads.push_back(q);
     // cabin
+    m.casters.push_back(Caster::Box(-hw + 0.1, hw - 0.1, -1.45, -0.95, -1.3, 0.9));
     auto cab = box_quads(-hw + 0.1, hw - 0.1, -1.45, -0.95, -1.3, 0.9, true);
+    for (auto& q : cab) q.caster = 1;
     cab[0].texture = ti[4];
     cab[1].texture = ti[5];
     cab[2].texture = ti[3];
@@ -625,8 +655,10 @@ World World::Generate(const Options& o) {
     // wheels
     for (double zc : {-1.25, 1.25})
       for (double xc : {-hw + 0.12, hw - 0.12}) {
+        m.casters.push_back(Caster::Box(xc - 0.11, xc + 0.11, -0.62, 0.0, zc - 0.31, zc + 0.31));
         auto wq = box_quads(xc - 0.11, xc + 0.11, -0.62, 0.0, zc - 0.31, zc + 0.31, false);
         for (auto& q : wq) {
+          q.caster = static_cast<int>(m.casters.size()) - 1;
           q.texture = ti[7];
           m.quads.push_back(q);
         }
@@ -648,15 +680,21 @@ World World::Generate(const Options& o) {
     m.half_length = 0.15;
     m.half_width = 0.25;
     m.height = 1.75;
+    m.casters.push_back(Caster::Box(-0.17, 0.17, -0.88, 0.0, -0.12, 0.12));
+    m.casters.push_back(Caster::Box(-0.25, 0.25, -1.5, -0.86, -0.14, 0.14));
+    m.casters.push_back(Caster::Box(-0.1, 0.1, -1.75, -1.5, -0.11, 0.11));
     for (Quad q : box_quads(-0.17, 0.17, -0.88, 0.0, -0.12, 0.12, false)) {
+      q.caster = 0;
       q.texture = ti[0];
       m.quads.push_back(q);
     }
     for (Quad q : box_quads(-0.25, 0.25, -1.5, -0.86, -0.14, 0.14, true)) {
+      q.caster = 1;
       q.texture = ti[1];
       m.quads.push_back(q);
     }
     for (Quad q : box_quads(-0.1, 0.1, -1.75, -1.5, -0.11, 0.11, true)) {
+      q.caster = 2;
       q.texture = ti[2];
       m.quads.push_back(q);
     }

@@ -57,6 +57,102 @@ double rotation_angle_deg(const Eigen::Matrix3d& R) {
   return std::acos(c) * 180.0 / 3.14159265358979323846;
 }
 
+// ---- shadow geometry, computed here from the world's surfaces -----------------------------
+constexpr double kPi = 3.14159265358979323846;
+
+// Unit vector towards the sun (world: y down), as Lighting defines azimuth and elevation.
+Eigen::Vector3d towards_sun(const sim::Lighting& l) {
+  const double az = l.sun_azimuth_deg * kPi / 180, el = l.sun_elevation_deg * kPi / 180;
+  return {std::cos(el) * std::sin(az), -std::sin(el), std::cos(el) * std::cos(az)};
+}
+
+// World point of a pixel from the rendered depth.
+Eigen::Vector3d world_point(const CameraIntrinsics& K, const sim::RenderedFrame& f, int x, int y) {
+  const double z = f.depth.at<float>(y, x);
+  return f.pose * Eigen::Vector3d((x - K.cx) / K.fx * z, (y - K.cy) / K.fy * z, z);
+}
+
+// An oriented box: centre + half-axis vectors (orthogonal).
+struct OBox {
+  Eigen::Vector3d c, a[3];
+};
+
+// Whether the ray P + t L (t > t_min) passes through the box.
+bool ray_hits(const OBox& b, const Eigen::Vector3d& P, const Eigen::Vector3d& L, double t_min = 1e-3) {
+  double tin = -1e300, tout = 1e300;
+  for (const Eigen::Vector3d& ax : b.a) {
+    const double aa = ax.squaredNorm(), pc = (P - b.c).dot(ax), lc = L.dot(ax);
+    if (std::abs(lc) < 1e-12) {
+      if (std::abs(pc) > aa) return false;
+      continue;
+    }
+    double t1 = (-aa - pc) / lc, t2 = (aa - pc) / lc;
+    if (t1 > t2) std::swap(t1, t2);
+    tin = std::max(tin, t1);
+    tout = std::min(tout, t2);
+  }
+  return tin <= tout && tout > t_min;
+}
+
+// A parallelogram (corner O, edges U, V) thickened by m on every side: a box containing every
+// point within m of it.
+OBox thickened(const Eigen::Vector3d& O, const Eigen::Vector3d& U, const Eigen::Vector3d& V, double m) {
+  const Eigen::Vector3d n = U.cross(V).normalized();
+  OBox b;
+  b.c = O + U / 2 + V / 2;
+  b.a[0] = U / 2 + m * U.normalized();
+  b.a[1] = V / 2 + m * V.normalized();
+  // U and V of the world's quads are orthogonal (walls, poles, foliage, signs, kerbs)
+  b.a[2] = m * n;
+  return b;
+}
+
+// Static solids that may shade the road, as thickened boxes (every non-horizontal surface,
+// and each building's roof, which is not a surface).
+std::vector<OBox> static_occluders(const std::vector<sim::Surface>& surfaces, double m) {
+  std::vector<OBox> out;
+  for (const sim::Surface& s : surfaces) {
+    const Eigen::Vector3d n = s.U.cross(s.V).normalized();
+    if (std::abs(n.y()) > 0.99) continue;  // road, pavement tops, ground: below every ray from the road
+    out.push_back(thickened(s.corner, s.U, s.V, m));
+    if (s.kind != "facade") continue;
+    // the roof: the facade's top edge times the top edge of the side wall at its corner
+    for (const sim::Surface& t : surfaces) {
+      if (t.kind != "building_side" || t.owner != s.owner) continue;
+      for (const Eigen::Vector3d& end : {t.corner, Eigen::Vector3d(t.corner + t.U)}) {
+        const Eigen::Vector3d other = end == t.corner ? Eigen::Vector3d(t.corner + t.U) : t.corner;
+        if ((end - s.corner).norm() < 1e-6 && (other - (s.corner + s.U)).norm() > 1e-6) {
+          out.push_back(thickened(s.corner, s.U, other - s.corner, m));
+        }
+      }
+    }
+  }
+  return out;
+}
+
+// Whether the ray from P towards the sun enters a facade, building side or wall at least m
+// inside its edges, where the sun meets the face at least at cos_min (not grazing).
+bool surely_shadowed(const std::vector<sim::Surface>& surfaces, const Eigen::Vector3d& P, const Eigen::Vector3d& L, double m,
+                     double cos_min) {
+  for (const sim::Surface& s : surfaces) {
+    if (s.kind != "facade" && s.kind != "building_side" && s.kind != "wall") continue;
+    const Eigen::Vector3d N = s.U.cross(s.V);
+    const double den = L.dot(N);
+    if (std::abs(den) < cos_min * N.norm()) continue;
+    const double t = (s.corner - P).dot(N) / den;
+    if (t <= 0.1) continue;
+    const Eigen::Vector3d X = P + t * L - s.corner;
+    const double u = X.dot(s.U) / s.U.squaredNorm() * s.U.norm(), v = X.dot(s.V) / s.V.squaredNorm() * s.V.norm();
+    if (u >= m && u <= s.U.norm() - m && v >= m && v <= s.V.norm() - m) return true;
+  }
+  return false;
+}
+
+int brightness(const cv::Mat& img, int x, int y) {
+  const cv::Vec3b& p = img.at<cv::Vec3b>(y, x);
+  return p[0] + p[1] + p[2];
+}
+
 }  // namespace
 
 TEST_CASE("a facade corner projects onto the rendered corner within 1 px", "[sim]") {
@@ -118,6 +214,7 @@ TEST_CASE("KLT between adjacent frames keeps >= 300 tracks, >= 95 % consistent w
   sim::Simulator s(small_options(1024, 768, 400));  // the default camera
   const CameraIntrinsics K = s.intrinsics();
   for (int frame : {10, 200, 275}) {  // a straight, the first corner, after it
+    REQUIRE(s.lighting(0, frame).shadows);  // the default first lap: clear day with cast shadows
     const sim::RenderedFrame a = s.render(0, frame), b = s.render(0, frame + 1);
     cv::Mat ga, gb;
     cv::cvtColor(a.image, ga, cv::COLOR_BGR2GRAY);
@@ -333,6 +430,10 @@ TEST_CASE("lighting differs between the traversals of pair mode", "[sim]") {
   sim::Simulator s(o);
   const cv::Scalar m0 = cv::mean(s.render(0, 2).image), m1 = cv::mean(s.render(1, 2).image);
   CHECK(std::abs((m0[0] + m0[1] + m0[2]) - (m1[0] + m1[1] + m1[2])) > 15);
+  // default: the map traversal (clear day) has cast shadows, the overcast query not
+  CHECK(s.lighting(0, 2).shadows);
+  CHECK_FALSE(s.lighting(1, 2).shadows);
+  CHECK(sim::default_lighting().size() == 4);
   sim::Lighting l;
   l.gain = 0.5;
   o.lighting = {l, l};
@@ -355,12 +456,282 @@ TEST_CASE("bad options and arguments throw naming the value", "[sim]") {
   o.lighting[0].gamma = 0;
   CHECK_THROWS_WITH(sim::Simulator(o), Catch::Contains("gamma"));
   o.lighting[0].gamma = 1;
+  o.lighting[0].sun_elevation_deg = 95;
+  CHECK_THROWS_WITH(sim::Simulator(o), Catch::Contains("sun_elevation_deg"));
+  o.lighting[0].sun_elevation_deg = 40;
   o.lighting[0].shadows = true;
-  CHECK_THROWS_WITH(sim::Simulator(o), Catch::Contains("shadows"));
+  CHECK_NOTHROW(sim::Simulator(o));
   CHECK_THROWS_AS(sim::mode_from_string("circle"), std::invalid_argument);
   sim::Simulator s(small_options(64, 48, 3));
   CHECK_THROWS_WITH(s.render(0, 3), Catch::Contains("frame 3"));
   CHECK_THROWS_WITH(s.render(1, 0), Catch::Contains("traversal 1"));
   CHECK_THROWS_WITH(s.object_position(100000, 0, 0), Catch::Contains("100000"));
   CHECK_THROWS_AS(s.write(""), std::invalid_argument);
+}
+
+// ---- cast shadows ------------------------------------------------------------------------------
+
+TEST_CASE("cast shadows: road points the world hides from the sun get the ambient share, sun-lit ones are unchanged", "[sim][shadows]") {
+  sim::Options o = small_options(640, 480, 400);
+  o.parked_cars = o.moving_cars = o.pedestrians = 0;  // the static world: occluders are its surfaces
+  o.noise_sigma = 0;
+  sim::Lighting l;  // linear tone curve: pixel values are proportional to the shading
+  l.gain = 1;
+  l.gamma = 1;
+  l.ambient = 0.6;
+  l.sun_elevation_deg = 40;
+  const double lam = std::sin(l.sun_elevation_deg * kPi / 180);  // the road's Lambert term
+  const double expected = l.ambient / (l.ambient + (1 - l.ambient) * lam);
+  std::vector<double> shares;
+  for (double az : {35.0, 215.0, 120.0}) {
+    l.sun_azimuth_deg = az;
+    l.shadows = false;
+    o.lighting = {l};
+    const sim::Simulator off(o);
+    l.shadows = true;
+    o.lighting = {l};
+    const sim::Simulator on(o);
+    const CameraIntrinsics K = on.intrinsics();
+    const Eigen::Vector3d L = towards_sun(l);
+    int shadowed = 0, lit = 0, lit_changed = 0, ratio_bad = 0;
+    double ratio_sum = 0, ratio_min = 1e9, ratio_max = 0;
+    for (int frame : {10, 120, 330}) {
+      const sim::RenderedFrame a = off.render(0, frame), b = on.render(0, frame);
+      // Surfaces that can shade road points within 20 m: the tallest building is < 22 m, so at
+      // 40 deg elevation a sun ray from the road passes its top within 27 m.
+      std::vector<sim::Surface> local;
+      for (const sim::Surface& srf : on.surfaces()) {
+        const Eigen::Vector3d c = srf.corner + srf.U / 2 + srf.V / 2;
+        if ((c - a.pose.t).norm() - (srf.U.norm() + srf.V.norm()) / 2 < 60) local.push_back(srf);
+      }
+      const std::vector<OBox> near = static_occluders(local, 1.5);
+      for (int y = 0; y < K.height; y += 4)
+        for (int x = 0; x < K.width; x += 4) {
+          const int sid = a.surface_ids.at<int>(y, x);
+          if (sid < 0 || on.surfaces()[sid].kind != "road" || a.depth.at<float>(y, x) > 20) continue;
+          const Eigen::Vector3d P = world_point(K, a, x, y);
+          if (surely_shadowed(local, P, L, 1.5, 0.4)) {
+            const int va = brightness(a.image, x, y), vb = brightness(b.image, x, y);
+            if (va < 90) continue;  // too dark for a precise ratio
+            const double r = static_cast<double>(vb) / va;
+            ++shadowed;
+            ratio_sum += r;
+            ratio_min = std::min(ratio_min, r);
+            ratio_max = std::max(ratio_max, r);
+            ratio_bad += std::abs(r - expected) > 0.03;
+          } else if (std::none_of(near.begin(), near.end(), [&](const OBox& bx) { return ray_hits(bx, P, L); })) {
+            ++lit;
+            lit_changed += cv::norm(a.image.at<cv::Vec3b>(y, x), b.image.at<cv::Vec3b>(y, x), cv::NORM_INF) > 0;
+          }
+        }
+    }
+    const double mean = shadowed ? ratio_sum / shadowed : 0;
+    INFO("sun azimuth " << az << ": " << shadowed << " surely shadowed road samples, brightness ratio mean " << mean << " (min "
+                        << ratio_min << ", max " << ratio_max << ", expected " << expected << "), " << lit << " surely lit, "
+                        << lit_changed << " of them changed");
+    CHECK(shadowed >= 100);
+    CHECK(lit >= 100);
+    CHECK(std::abs(mean - expected) < 0.01);
+    CHECK(ratio_bad == 0);
+    CHECK(lit_changed == 0);
+    shares.push_back(static_cast<double>(shadowed) / std::max(1, shadowed + lit));
+  }
+  INFO("shadowed share of the classified road samples: sun at 35 deg " << shares[0] << ", 215 deg " << shares[1] << ", 120 deg " << shares[2]);
+  CHECK(std::abs(shares[0] - shares[1]) > 0.05);
+  CHECK(std::abs(shares[0] - shares[2]) > 0.05);
+}
+
+TEST_CASE("cast shadows do not change the ground truth, are deterministic, and darken the image", "[sim][shadows]") {
+  sim::Options o = small_options(320, 240, 300);
+  o.moving_cars = 30;  // many objects: their shadows on each other and on the street
+  o.pedestrians = 80;
+  o.lighting = sim::default_lighting();
+  for (auto& l : o.lighting) l.shadows = false;
+  const sim::Simulator off(o);
+  o.lighting = sim::default_lighting();
+  const sim::Simulator on(o), on2(o);
+  const int threads = cv::getNumThreads();
+  for (int frame : {0, 100, 250}) {
+    REQUIRE(on.lighting(0, frame).shadows);
+    const sim::RenderedFrame a = off.render(0, frame), b = on.render(0, frame);
+    CHECK(cv::norm(a.depth, b.depth, cv::NORM_INF) == 0);
+    CHECK(cv::norm(a.object_ids, b.object_ids, cv::NORM_INF) == 0);
+    CHECK(cv::norm(a.surface_ids, b.surface_ids, cv::NORM_INF) == 0);
+    CHECK((a.pose.t - b.pose.t).norm() == 0);
+    CHECK((a.pose.R - b.pose.R).norm() == 0);
+    REQUIRE(a.objects.size() == b.objects.size());
+    for (std::size_t k = 0; k < a.objects.size(); ++k) {
+      CHECK(a.objects[k].id == b.objects[k].id);
+      CHECK(a.objects[k].pixels == b.objects[k].pixels);
+      CHECK(a.objects[k].occlusion == b.objects[k].occlusion);
+      CHECK(a.objects[k].box.x0 == b.objects[k].box.x0);
+      CHECK(a.objects[k].box.y1 == b.objects[k].box.y1);
+      CHECK(a.objects[k].full_box.x1 == b.objects[k].full_box.x1);
+    }
+    // shadows only remove light
+    cv::Mat ga, gb;
+    cv::cvtColor(a.image, ga, cv::COLOR_BGR2GRAY);
+    cv::cvtColor(b.image, gb, cv::COLOR_BGR2GRAY);
+    const double darker = cv::countNonZero(gb < ga - 8) / static_cast<double>(ga.total());
+    const double brighter = cv::countNonZero(gb > ga + 8) / static_cast<double>(ga.total());
+    INFO("frame " << frame << ": " << 100 * darker << " % of the pixels darker with shadows, " << 100 * brighter << " % brighter");
+    CHECK(darker > 0.02);
+    CHECK(brighter == 0);
+    // deterministic: the same frame again, another simulator, one thread
+    CHECK(cv::norm(b.image, on.render(0, frame).image, cv::NORM_INF) == 0);
+    cv::setNumThreads(1);
+    const sim::RenderedFrame c = on2.render(0, frame);
+    cv::setNumThreads(threads);
+    CHECK(cv::norm(b.image, c.image, cv::NORM_INF) == 0);
+  }
+}
+
+TEST_CASE("a moving car's shadow falls where the sun rays through its body hit the road, and moves with it", "[sim][shadows]") {
+  sim::Options o = small_options(640, 480, 400);
+  o.parked_cars = 0;
+  o.pedestrians = 0;
+  o.noise_sigma = 0;
+  sim::Lighting l;
+  l.gain = 1;
+  l.gamma = 1;
+  l.sun_azimuth_deg = 35;
+  l.sun_elevation_deg = 40;
+  l.shadows = true;
+  o.lighting = {l};
+  o.moving_cars = 1;
+  const sim::Simulator with_car(o);
+  o.moving_cars = 0;
+  const sim::Simulator without(o);  // the same static world (objects are drawn after it)
+  const CameraIntrinsics K = with_car.intrinsics();
+  const Eigen::Vector3d L = towards_sun(l);
+  const int car = o.parked_cars;  // the moving car's id
+  const double t0 = 3.0, dt = 0.8;
+  const auto p0 = with_car.object_position(car, t0, 0), p0b = with_car.object_position(car, t0 + 0.05, 0);
+  REQUIRE(p0);
+  REQUIRE(p0b);
+  Eigen::Vector3d fwd = *p0b - *p0;
+  fwd.y() = 0;
+  fwd.normalize();
+  // A camera 9 m behind the car and 2.5 m up, looking down the car's lane.
+  const Eigen::Vector3d down(0, 1, 0);
+  const Eigen::Vector3d z = (fwd + Eigen::Vector3d(0, 0.25, 0)).normalized();
+  const Eigen::Vector3d x = down.cross(z).normalized();
+  Pose cam;
+  cam.R.col(0) = x;
+  cam.R.col(1) = z.cross(x);
+  cam.R.col(2) = z;
+  cam.t = *p0 - 9 * fwd - Eigen::Vector3d(0, 2.5, 0);
+  std::vector<Eigen::Vector3d> centroids;
+  std::vector<OBox> outer_at;  // the car's (widened) box at each time
+  for (double t : {t0, t0 + dt}) {
+    const auto p = with_car.object_position(car, t, 0), pb = with_car.object_position(car, t + 0.05, 0);
+    REQUIRE(p);
+    Eigen::Vector3d f = *pb - *p;
+    f.y() = 0;
+    f.normalize();
+    // the car's solids: the body (0.25..0.95 m above the road, 4.2 m x 1.75 m) and cabin
+    const Eigen::Vector3d right = down.cross(f).normalized();
+    const OBox body{*p + Eigen::Vector3d(0, -0.6, 0), {2.1 * f, 0.875 * right, Eigen::Vector3d(0, 0.35, 0)}};
+    const OBox outer{*p + Eigen::Vector3d(0, -0.725, 0), {2.4 * f, 1.175 * right, Eigen::Vector3d(0, 1.0, 0)}};
+    const OBox inner{body.c, {1.9 * f, 0.675 * right, Eigen::Vector3d(0, 0.25, 0)}};
+    outer_at.push_back(outer);
+    const sim::RenderedFrame a = with_car.render_at(cam, t, 0), b = without.render_at(cam, t, 0);
+    REQUIRE(std::any_of(a.objects.begin(), a.objects.end(), [&](const sim::ObjectView& v) { return v.id == car && v.pixels > 2000; }));
+    int mask = 0, mask_explained = 0, mask_at_start = 0, expected = 0, expected_found = 0;
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+    for (int y = 0; y < K.height; ++y)
+      for (int xx = 0; xx < K.width; ++xx) {
+        if (a.object_ids.at<int>(y, xx) >= 0 || !std::isfinite(a.depth.at<float>(y, xx))) continue;
+        const Eigen::Vector3d X = world_point(K, a, xx, y);
+        const bool dark = brightness(a.image, xx, y) < 0.93 * brightness(b.image, xx, y);
+        if (dark) {
+          ++mask;
+          sum += X;
+          mask_explained += ray_hits(outer, X, L);
+          mask_at_start += ray_hits(outer_at.front(), X, L);  // where the car was at t0
+        }
+        if (ray_hits(inner, X, L)) {
+          ++expected;
+          expected_found += dark;
+        }
+      }
+    INFO("t = " << t << ": " << mask << " pixels shaded by the car, " << mask_explained << " of them on a sun ray through its box; "
+                << expected << " pixels whose sun ray crosses its body, " << expected_found << " of them shaded; "
+                << mask_at_start << " shaded pixels on a sun ray through its box at t0");
+    REQUIRE(mask >= 300);
+    CHECK(mask_explained >= 0.97 * mask);
+    REQUIRE(expected >= 200);
+    CHECK(expected_found >= 0.97 * expected);
+    if (t > t0) CHECK(mask_at_start < 0.5 * mask);  // the shadow left the car's old place
+    centroids.push_back(sum / mask);
+  }
+  const Eigen::Vector3d moved = *with_car.object_position(car, t0 + dt, 0) - *p0;
+  const Eigen::Vector3d shadow_moved = centroids[1] - centroids[0];
+  INFO("car moved " << moved.norm() << " m, its shadow's centroid " << shadow_moved.norm() << " m; difference "
+                    << (moved - shadow_moved).norm() << " m");
+  CHECK(moved.norm() > 2);
+  CHECK((moved - shadow_moved).norm() < 0.5);  // the visible part of the shadow changes a little
+}
+
+TEST_CASE("loop mode: laps blend: shadows fade into a lap without them, and turn with the sun between sunny laps", "[sim][shadows]") {
+  sim::Options o = small_options(160, 120, 1700);
+  o.noise_sigma = 0;
+  sim::Lighting a;
+  a.gain = 1;
+  a.gamma = 1;
+  a.shadows = true;
+  sim::Lighting b = a;
+  b.shadows = false;
+  // find a frame half-way through the blend at the end of the first lap (gain 1 -> 2 shows it)
+  sim::Lighting g = b;
+  g.gain = 2;
+  o.lighting = {b, g};
+  int frame = -1;
+  double w = 0;
+  {
+    const sim::Simulator probe(o);
+    for (int f = 0; f < o.frames && frame < 0; ++f) {
+      w = probe.lighting(0, f).gain - 1;
+      if (w > 0.45 && w < 0.55) frame = f;
+    }
+  }
+  REQUIRE(frame > 0);
+  o.lighting = {a, b};
+  const sim::Simulator fade(o);
+  o.lighting = {a, a};
+  const sim::Simulator all_on(o);
+  o.lighting = {b, b};
+  const sim::Simulator all_off(o);
+  const cv::Mat x = fade.render(0, frame).image, y = all_on.render(0, frame).image, z = all_off.render(0, frame).image;
+  int shaded = 0, bad = 0;
+  double worst = 0;
+  for (int r = 0; r < x.rows; ++r)
+    for (int c = 0; c < x.cols; ++c) {
+      const double full = brightness(z, c, r) - brightness(y, c, r);  // what the shadows take at full weight
+      if (full < 30) continue;
+      ++shaded;
+      const double taken = brightness(z, c, r) - brightness(x, c, r);
+      const double err = std::abs(taken - (1 - w) * full);
+      worst = std::max(worst, err);
+      bad += err > 4;
+    }
+  INFO("frame " << frame << " (blend weight " << w << "): " << shaded << " shaded pixels, worst deviation from the "
+                << "weighted fade " << worst << " grey levels (sum of 3 channels)");
+  CHECK(shaded >= 100);
+  CHECK(bad == 0);
+  // Between two laps with shadows, the shadows turn with the blended sun: the frame equals
+  // one rendered under that sun throughout.
+  sim::Lighting noon = a;
+  noon.sun_azimuth_deg = 120;
+  noon.sun_elevation_deg = 60;
+  o.lighting = {a, noon};
+  const sim::Simulator turning(o);
+  const sim::Lighting mid = turning.lighting(0, frame);
+  CHECK(mid.sun_azimuth_deg > 40);
+  CHECK(mid.sun_azimuth_deg < 115);
+  o.lighting = {mid};
+  const sim::Simulator fixed(o);
+  const cv::Mat t = turning.render(0, frame).image;
+  CHECK(cv::norm(t, fixed.render(0, frame).image, cv::NORM_INF) == 0);
+  CHECK(cv::norm(t, y, cv::NORM_L1) > 0);  // and differs from the first lap's shadows
 }
