@@ -1,4 +1,4 @@
-// changedet simulate --out DIR [--frames N] [--seed S] [--size WxH] [--mode loop|pair] ...
+// changedet simulate --out DIR [--frames N] [--seed S] [--size WxH] [--mode loop|pair] [--shadows on|off|default] ...
 #include <chrono>
 #include <cstdio>
 #include <iostream>
@@ -57,6 +57,15 @@ int run(const Args& a) {
   o.parked_cars = a.get_int("parked");
   o.moving_cars = a.get_int("cars");
   o.pedestrians = a.get_int("pedestrians");
+  // cast sun shadows: the built-in lighting cycle as it is (default), or with shadows
+  // switched on or off in every traversal / lap
+  const std::string shadows = a.get("shadows");
+  if (shadows != "default" && shadows != "on" && shadows != "off")
+    throw UsageError("--shadows: expected on, off or default, got '" + shadows + "'");
+  if (shadows != "default") {
+    o.lighting = sim::default_lighting();
+    for (auto& l : o.lighting) l.shadows = shadows == "on";
+  }
   const std::string out = a.get("out");
   const auto t0 = std::chrono::steady_clock::now();
   sim::Simulator simulator(o);
@@ -67,6 +76,7 @@ int run(const Args& a) {
   Json j = Json::object();
   j["out"] = out;
   j["mode"] = sim::to_string(o.mode);
+  j["shadows"] = shadows;
   j["frames"] = st.frames;
   j["traversals"] = st.traversals;
   j["tasks"] = st.tasks;
@@ -92,7 +102,7 @@ int run(const Args& a) {
 
 const Register reg({"simulate",
                     "writes a ground-truthed street-scene dataset (images, poses, calib, objects.json, tasks.json)",
-                    "--out DIR [--frames N] [--seed S] [--size WxH] [--mode loop|pair] [--format png|jpg]",
+                    "--out DIR [--frames N] [--seed S] [--size WxH] [--mode loop|pair] [--format png|jpg] [--shadows on|off|default]",
                     {{"out", "DIR", "output folder (created)", "", true},
                      {"frames", "N", "frames per traversal", "3000", false},
                      {"seed", "S", "random seed (world, objects, jitter, noise)", "1", false},
@@ -108,6 +118,7 @@ const Register reg({"simulate",
                      {"parked", "N", "parking slots", "60", false},
                      {"cars", "N", "moving cars", "10", false},
                      {"pedestrians", "N", "pedestrians", "40", false},
+                     {"shadows", "MODE", "cast sun shadows: on or off in every traversal, or default (clear day, noon and evening: on; overcast: off)", "default", false},
                      {"json", "FILE", "write a summary as JSON ('-' = stdout)", "", false}},
                     0,
                     {},
@@ -122,18 +133,29 @@ const Register reg({"simulate",
 namespace changedet::cli {
 namespace {
 
-BenchRow bench_size(int w, int h, bool quick) {
+sim::Options bench_options(int w, int h) {
   sim::Options o;
   o.width = w;
   o.height = h;
   o.fx = o.fy = 795.0 * w / 1024.0;
   o.frames = 400;
-  sim::Simulator s(o);
-  const int n = quick ? 2 : 20;
-  // frames spread over straights and corners
+  return o;
+}
+
+/// Mean ms per render of n frames spread over straights and corners (the first call, which
+/// builds the lap's shadow casters, is not timed).
+double render_ms(const sim::Simulator& s, int n) {
+  (void)s.render(0, 0);
   const auto t0 = std::chrono::steady_clock::now();
-  for (int i = 0; i < n; ++i) (void)s.render(0, (i * 397) % o.frames);
-  const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count() / n;
+  for (int i = 0; i < n; ++i) (void)s.render(0, (i * 397) % s.frame_count());
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count() / n;
+}
+
+BenchRow bench_size(int w, int h, bool quick) {
+  // default settings: the first lap's lighting is the clear day, with cast shadows
+  sim::Simulator s(bench_options(w, h));
+  const int n = quick ? 2 : 20;
+  const double ms = render_ms(s, n);
   // Baseline: OpenCV warping one textured plane to the same image size (the cost of a
   // single full-screen textured surface with bilinear sampling, no visibility).
   cv::Mat tex(1024, 1024, CV_8UC3);
@@ -149,13 +171,44 @@ BenchRow bench_size(int w, int h, bool quick) {
   r.baseline = "cv::warpPerspective 1 plane";
   r.baseline_ms = base;
   char note[160];
-  std::snprintf(note, sizeof note, "%.1f frames/s (render only, %d frames, %d threads)", 1000.0 / ms, n, cv::getNumThreads());
+  std::snprintf(note, sizeof note, "%.1f frames/s (render only, shadows on, %d frames, %d threads)", 1000.0 / ms, n, cv::getNumThreads());
+  r.note = note;
+  return r;
+}
+
+/// The cost of cast shadows: the same frames rendered with shadows on, against shadows off.
+BenchRow bench_shadows(int w, int h, bool quick) {
+  sim::Options o = bench_options(w, h);
+  o.lighting = {sim::default_lighting()[0]};
+  o.lighting[0].shadows = false;
+  const sim::Simulator off(o);
+  o.lighting[0].shadows = true;
+  const sim::Simulator on(o);
+  const int n = quick ? 2 : 20;
+  // interleaved halves, so that a change of machine load hits both alike
+  double ms_on = 0, ms_off = 0;
+  for (int half = 0; half < 2; ++half) {
+    ms_off += render_ms(off, n / 2 + (quick ? 1 : 0));
+    ms_on += render_ms(on, n / 2 + (quick ? 1 : 0));
+  }
+  ms_on /= 2;
+  ms_off /= 2;
+  BenchRow r;
+  r.name = "sim shadows " + std::to_string(w) + "x" + std::to_string(h);
+  r.ms = ms_on;
+  r.baseline = "same frames, no shadows";
+  r.baseline_ms = ms_off;
+  char note[160];
+  std::snprintf(note, sizeof note, "%.1f frames/s with shadows, %.1f without (+%.0f %% time; %d threads)", 1000.0 / ms_on,
+                1000.0 / ms_off, 100.0 * (ms_on / ms_off - 1), cv::getNumThreads());
   r.note = note;
   return r;
 }
 
 const RegisterBench bench_640("simulate 640x480", [](bool quick) { return bench_size(640, 480, quick); });
 const RegisterBench bench_1024("simulate 1024x768", [](bool quick) { return bench_size(1024, 768, quick); });
+const RegisterBench bench_sh_640("sim shadows 640x480", [](bool quick) { return bench_shadows(640, 480, quick); });
+const RegisterBench bench_sh_1024("sim shadows 1024x768", [](bool quick) { return bench_shadows(1024, 768, quick); });
 
 }  // namespace
 }  // namespace changedet::cli
