@@ -36,6 +36,8 @@ int run(const Args& a) {
     sections.push_back(j);
   }
   out["sections"] = sections;
+  // Tm the map's motion vocabulary uses (calibrated at build time unless set).
+  out["motion_tm"] = meta.contains("motion_tm") ? meta.at("motion_tm").as_number() : 0.0;
   out["parameters"] = meta.contains("parameters") ? meta.at("parameters") : Json::object();
 
   if (a.has("json")) {
@@ -46,6 +48,9 @@ int run(const Args& a) {
             << " bytes\n";
   for (const char* key : {"frames", "keyframes", "motion_words", "vocabulary_words"})
     std::cout << "  " << std::left << std::setw(18) << key << out.at(key).as_int() << "\n";
+  if (out.at("motion_tm").as_number() > 0)
+    std::cout << "  " << std::left << std::setw(18) << "motion_tm" << out.at("motion_tm").as_number()
+              << " px (at 1024 px width)\n";
   std::cout << "  sections:\n";
   for (const auto& s : map.sections())
     std::cout << "    " << std::left << std::setw(32) << s.name << std::right << std::setw(14) << s.size

@@ -51,7 +51,16 @@ struct MotionPriorOptions {
   int database_size = 10000;  ///< N: features drawn at random per clustering round
   int rounds = 100;           ///< random databases
   int words = 1000;           ///< motion words kept (the features with the most passes)
-  double tm = 10.0;           ///< Tm: anomaly threshold in pixels of a `reference_width`-wide image
+  /// Tm: anomaly threshold in pixels of a `reference_width`-wide image. 0 (default) =
+  /// calibrated at learning time: the (1 - tm_false_alarm) quantile of the nearest-word
+  /// distances of held-out training motions (docs/motion_prior.md: SPEC.md's fixed 10 px
+  /// judges ~97 % of correct static matches anomalous). Set 10 for the paper's value.
+  double tm = 0.0;
+  /// Calibration target: the share of held-out static training motions judged anomalous.
+  double tm_false_alarm = 0.05;
+  /// Training motions held out of the clustering for the calibration (at most a fifth of
+  /// the stored features).
+  std::size_t calibration_features = 20000;
   int reference_width = 1024; ///< image width Tm refers to; Tm scales linearly with the width
   /// Unit-length ego-motion as a frame offset: used when no poses are given (SPEC.md: the
   /// keyframe spacing, 10).
@@ -63,6 +72,11 @@ struct MotionPriorOptions {
   bool use_poses = true;       ///< use poses (when given) for a metric unit length
   bool skip_anomaly = true;    ///< drop features spanning an anomaly ego-motion frame
   bool both_directions = true; ///< store (start, end) and (end, start) for every track piece
+  /// Also learn the track pieces shorter than the unit (every end frame up to the unit's
+  /// end, and up to the track's end when it stops earlier): a retrieved reference lies
+  /// anywhere from 0 to about one unit from the query, not exactly one unit away.
+  /// false = SPEC.md's single unit-length piece per start frame.
+  bool all_offsets = true;
   int start_stride = 1;        ///< a feature starts at every start_stride-th frame of a track
   /// Features kept by the learner at most (uniform reservoir sample beyond it, seeded),
   /// so a 17,000-frame map does not hold every feature in memory. 0 = unlimited.
@@ -93,6 +107,13 @@ struct MotionPriorStats {
   std::vector<std::size_t> pass_histogram;
   int min_word_passes = 0;                    ///< passes of the weakest word kept
   double mutual_share = 0;                    ///< passes / queries over all rounds
+  // Threshold (learn).
+  double tm = 0;                              ///< Tm of the vocabulary, pixels of a reference_width-wide image
+  bool tm_calibrated = false;                 ///< true: tm came from held-out motions (options.tm == 0)
+  std::size_t calibration_features = 0;       ///< held-out motions used for it
+  /// Held-out motions' nearest-word distance quantiles (reference-width pixels):
+  /// 50, 90, 95 and 99 %.
+  double calibration_q50 = 0, calibration_q90 = 0, calibration_q95 = 0, calibration_q99 = 0;
   double collect_ms = 0, cluster_ms = 0;
 };
 
@@ -180,7 +201,10 @@ class MotionPriorLearner {
   const std::vector<MotionFeature>& features() const { return features_; }
   int image_width() const { return image_width_; }
   /// Clusters the stored features and returns the vocabulary (throws std::runtime_error
-  /// when no feature was collected).
+  /// when no feature was collected). With options.tm == 0 a seeded sample of the features
+  /// (calibration_features, at most a fifth) is held out of the clustering and sets Tm;
+  /// with fewer than 50 features there is nothing to hold out and Tm falls back to 10
+  /// (stats().tm_calibrated = false).
   MotionVocabulary learn();
   const MotionPriorStats& stats() const { return stats_; }
   void clear();

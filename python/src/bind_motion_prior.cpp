@@ -50,7 +50,8 @@ CHANGEDET_PYTHON_BINDINGS(10, motion_prior) {
   auto opts = py::class_<MotionPriorOptions>(
       m, "MotionPriorOptions",
       "Parameters of the motion prior (SPEC.md defaults). Keyword arguments set fields: "
-      "MotionPriorOptions(database_size=10000, rounds=100, words=1000, tm=10).");
+      "MotionPriorOptions(database_size=10000, rounds=100, words=1000, tm=0). tm=0 (default) calibrates "
+      "Tm on held-out training motions so that tm_false_alarm of them are anomalous; tm=10 is the paper's.");
   opts.def(py::init([](const py::kwargs& kw) {
              MotionPriorOptions o;
              py::object self = py::cast(o);
@@ -69,12 +70,15 @@ CHANGEDET_PYTHON_BINDINGS(10, motion_prior) {
   CD_FIELD(rounds);
   CD_FIELD(words);
   CD_FIELD(tm);
+  CD_FIELD(tm_false_alarm);
+  CD_FIELD(calibration_features);
   CD_FIELD(reference_width);
   CD_FIELD(unit_offset);
   CD_FIELD(unit_length);
   CD_FIELD(use_poses);
   CD_FIELD(skip_anomaly);
   CD_FIELD(both_directions);
+  CD_FIELD(all_offsets);
   CD_FIELD(start_stride);
   CD_FIELD(max_features);
   CD_FIELD(seed);
@@ -96,7 +100,14 @@ CHANGEDET_PYTHON_BINDINGS(10, motion_prior) {
       .def_readonly("min_word_passes", &MotionPriorStats::min_word_passes)
       .def_readonly("mutual_share", &MotionPriorStats::mutual_share)
       .def_readonly("collect_ms", &MotionPriorStats::collect_ms)
-      .def_readonly("cluster_ms", &MotionPriorStats::cluster_ms);
+      .def_readonly("cluster_ms", &MotionPriorStats::cluster_ms)
+      .def_readonly("tm", &MotionPriorStats::tm, "Tm of the vocabulary (pixels of a reference_width-wide image)")
+      .def_readonly("tm_calibrated", &MotionPriorStats::tm_calibrated)
+      .def_readonly("calibration_features", &MotionPriorStats::calibration_features)
+      .def_readonly("calibration_q50", &MotionPriorStats::calibration_q50)
+      .def_readonly("calibration_q90", &MotionPriorStats::calibration_q90)
+      .def_readonly("calibration_q95", &MotionPriorStats::calibration_q95)
+      .def_readonly("calibration_q99", &MotionPriorStats::calibration_q99);
 
   py::class_<MotionVocabulary, MotionAnomalyTest, std::shared_ptr<MotionVocabulary>>(m, "MotionVocabulary",
                                                   "Motion words with a kd-tree; the query-time anomaly test.")

@@ -142,7 +142,10 @@ void MotionPriorOptions::check() const {
   CHANGEDET_CHECK(database_size >= 2, "MotionPriorOptions.database_size must be >= 2, got " << database_size);
   CHANGEDET_CHECK(rounds >= 1, "MotionPriorOptions.rounds must be >= 1, got " << rounds);
   CHANGEDET_CHECK(words >= 1, "MotionPriorOptions.words must be >= 1, got " << words);
-  CHANGEDET_CHECK(std::isfinite(tm) && tm > 0, "MotionPriorOptions.tm must be a positive number, got " << tm);
+  CHANGEDET_CHECK(std::isfinite(tm) && tm >= 0, "MotionPriorOptions.tm must be >= 0 (0 = calibrated), got " << tm);
+  CHANGEDET_CHECK(std::isfinite(tm_false_alarm) && tm_false_alarm > 0 && tm_false_alarm < 1,
+                  "MotionPriorOptions.tm_false_alarm must be in (0, 1), got " << tm_false_alarm);
+  CHANGEDET_CHECK(calibration_features >= 1, "MotionPriorOptions.calibration_features must be >= 1, got 0");
   CHANGEDET_CHECK(reference_width > 0, "MotionPriorOptions.reference_width must be > 0, got " << reference_width);
   CHANGEDET_CHECK(unit_offset >= 1, "MotionPriorOptions.unit_offset must be >= 1 frame, got " << unit_offset);
   CHANGEDET_CHECK(std::isfinite(unit_length) && unit_length >= 0,
@@ -479,26 +482,35 @@ void MotionPriorLearner::add_tracks(const std::vector<Track>& tracks, const std:
         anomalies[static_cast<std::size_t>(f)] + (!anomaly.empty() && anomaly[static_cast<std::size_t>(f)] ? 1 : 0);
   const std::size_t per = options_.both_directions ? 2 : 1;
 
+  const auto piece = [&](const Track& t, int i, int j) {
+    const cv::Point2f& a = t.at_frame(i);
+    const cv::Point2f& b = t.at_frame(j);
+    stats_.features_seen += per;
+    const MotionFeature f(a.x * scale, a.y * scale, b.x * scale, b.y * scale);
+    if (!f.finite()) {
+      stats_.features_skipped_invalid += per;
+      return;
+    }
+    if (options_.skip_anomaly && anomalies[static_cast<std::size_t>(j) + 1] - anomalies[static_cast<std::size_t>(i)] > 0) {
+      stats_.features_skipped_anomaly += per;
+      return;
+    }
+    store(f);
+    if (options_.both_directions) store(f.reversed());
+  };
   for (const Track& t : tracks) {
     ++stats_.tracks;
     for (int k = 0; k < t.length(); k += options_.start_stride) {
       const int i = t.start_frame + k;
       const int j = end[static_cast<std::size_t>(i)];
-      if (j < 0 || j > t.end_frame()) continue;  // the track ends before the unit-length motion does
-      const cv::Point2f& a = t.at_frame(i);
-      const cv::Point2f& b = t.at_frame(j);
-      stats_.features_seen += per;
-      const MotionFeature f(a.x * scale, a.y * scale, b.x * scale, b.y * scale);
-      if (!f.finite()) {
-        stats_.features_skipped_invalid += per;
+      if (!options_.all_offsets) {
+        if (j < 0 || j > t.end_frame()) continue;  // the track ends before the unit-length motion does
+        piece(t, i, j);
         continue;
       }
-      if (options_.skip_anomaly && anomalies[static_cast<std::size_t>(j) + 1] - anomalies[static_cast<std::size_t>(i)] > 0) {
-        stats_.features_skipped_anomaly += per;
-        continue;
-      }
-      store(f);
-      if (options_.both_directions) store(f.reversed());
+      // Every piece up to the unit (or up to where the track or the sequence ends).
+      const int last = std::min(j < 0 ? frame_count - 1 : j, t.end_frame());
+      for (int e = i + 1; e <= last; ++e) piece(t, i, e);
     }
   }
   stats_.collect_ms += ms_since(t0);
@@ -522,11 +534,54 @@ MotionVocabulary MotionPriorLearner::learn() {
   CHANGEDET_RUNTIME(features_.size() >= 2, "MotionPriorLearner.learn: " << features_.size()
                                                << " motion features collected; at least 2 are needed "
                                                   "(tracks shorter than the unit-length ego-motion give none)");
-  const std::vector<std::size_t> idx = cluster_motion_features(features_, options_, &stats_);
+  constexpr double kFallbackTm = 10.0;  // SPEC.md's value, when nothing can be held out
+  constexpr std::size_t kMinForCalibration = 50;
+  const bool calibrate = options_.tm <= 0 && features_.size() >= kMinForCalibration;
+  if (!calibrate) {
+    const std::vector<std::size_t> idx = cluster_motion_features(features_, options_, &stats_);
+    std::vector<MotionFeature> words;
+    words.reserve(idx.size());
+    for (std::size_t i : idx) words.push_back(features_[i]);
+    stats_.tm = options_.tm > 0 ? options_.tm : kFallbackTm;
+    stats_.tm_calibrated = false;
+    stats_.calibration_features = 0;
+    return MotionVocabulary(std::move(words), image_width_, stats_.tm, options_.reference_width);
+  }
+  // Hold a seeded sample out of the clustering; its nearest-word distances set Tm, so the
+  // threshold says "as far from the words as the worst (false_alarm) share of real static
+  // motions of this map", whatever the map's density of motions.
+  const std::size_t held = std::min(options_.calibration_features, features_.size() / 5);
+  std::vector<std::size_t> out = sample_without_replacement(features_.size(), held, hash2(options_.seed, 0xCA11B));
+  std::vector<char> is_held(features_.size(), 0);
+  for (std::size_t i : out) is_held[i] = 1;
+  std::vector<MotionFeature> pool, held_out;
+  pool.reserve(features_.size() - held);
+  held_out.reserve(held);
+  for (std::size_t i = 0; i < features_.size(); ++i) (is_held[i] ? held_out : pool).push_back(features_[i]);
+  const std::vector<std::size_t> idx = cluster_motion_features(pool, options_, &stats_);
   std::vector<MotionFeature> words;
   words.reserve(idx.size());
-  for (std::size_t i : idx) words.push_back(features_[i]);
-  return MotionVocabulary(std::move(words), image_width_, options_.tm, options_.reference_width);
+  for (std::size_t i : idx) words.push_back(pool[i]);
+  const auto t0 = Clock::now();
+  // Distances with any positive threshold (Tm does not change them).
+  const MotionVocabulary probe(words, image_width_, kFallbackTm, options_.reference_width);
+  std::vector<double> d = probe.nearest_distances(held_out, image_width_);
+  std::sort(d.begin(), d.end());
+  const double to_ref = static_cast<double>(options_.reference_width) / image_width_;
+  const auto quantile = [&](double q) {
+    const std::size_t k = static_cast<std::size_t>(std::ceil(q * static_cast<double>(d.size())));
+    return d[std::min(d.size() - 1, k == 0 ? 0 : k - 1)] * to_ref;
+  };
+  stats_.calibration_features = d.size();
+  stats_.calibration_q50 = quantile(0.50);
+  stats_.calibration_q90 = quantile(0.90);
+  stats_.calibration_q95 = quantile(0.95);
+  stats_.calibration_q99 = quantile(0.99);
+  // Floor: identical motions everywhere (a camera that barely moves) must not give Tm = 0.
+  stats_.tm = std::max(quantile(1.0 - options_.tm_false_alarm), 0.5);
+  stats_.tm_calibrated = true;
+  stats_.cluster_ms += ms_since(t0);
+  return MotionVocabulary(std::move(words), image_width_, stats_.tm, options_.reference_width);
 }
 
 }  // namespace changedet

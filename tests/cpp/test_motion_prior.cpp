@@ -77,7 +77,9 @@ TEST_CASE("options are checked and name the bad field", "[motion_prior]") {
   CHECK(o.database_size == 10000);
   CHECK(o.rounds == 100);
   CHECK(o.words == 1000);
-  CHECK(o.tm == 10.0);
+  CHECK(o.tm == 0.0);  // calibrated (docs/motion_prior.md); SPEC.md's 10 px is tm = 10
+  CHECK(o.tm_false_alarm == 0.05);
+  CHECK(o.all_offsets);
   CHECK(o.reference_width == 1024);
   CHECK(o.unit_offset == 10);
   auto bad = [](auto mutate, const char* field) {
@@ -91,6 +93,9 @@ TEST_CASE("options are checked and name the bad field", "[motion_prior]") {
   bad([](MotionPriorOptions& b) { b.words = 0; }, "words");
   bad([](MotionPriorOptions& b) { b.tm = -1; }, "tm");
   bad([](MotionPriorOptions& b) { b.tm = std::nan(""); }, "tm");
+  bad([](MotionPriorOptions& b) { b.tm_false_alarm = 0; }, "tm_false_alarm");
+  bad([](MotionPriorOptions& b) { b.tm_false_alarm = 1; }, "tm_false_alarm");
+  bad([](MotionPriorOptions& b) { b.calibration_features = 0; }, "calibration_features");
   bad([](MotionPriorOptions& b) { b.reference_width = 0; }, "reference_width");
   bad([](MotionPriorOptions& b) { b.unit_offset = 0; }, "unit_offset");
   bad([](MotionPriorOptions& b) { b.unit_length = -2; }, "unit_length");
@@ -138,6 +143,7 @@ TEST_CASE("unit-length ego-motion: frame offset, or metric with poses", "[motion
 TEST_CASE("features from tracks: both directions, anomaly frames skipped, stats", "[motion_prior]") {
   MotionPriorOptions o;
   o.unit_offset = 2;
+  o.all_offsets = false;  // SPEC.md: one unit-length piece per start frame
   MotionPriorLearner learner(o);
   std::vector<Track> tracks = {linear_track(0, 5, 10, 20, 1, 0, 1),   // frames 0..4: starts 0,1,2
                                linear_track(3, 2, 50, 50, 0, 1, 2),   // frames 3..4: too short
@@ -181,6 +187,32 @@ TEST_CASE("features from tracks: both directions, anomaly frames skipped, stats"
   CHECK(other.stats().features_skipped_invalid == 1);  // one piece, one direction
   CHECK_THROWS_AS(other.learn(), std::runtime_error);  // nothing to cluster
   CHECK_THROWS_WITH(other.add_features({MotionFeature(0, 0, std::nanf(""), 0)}, 640), Catch::Contains("feature 0"));
+}
+
+TEST_CASE("all_offsets: every piece up to the unit, and up to the track's or sequence's end", "[motion_prior]") {
+  MotionPriorOptions o;
+  o.unit_offset = 2;
+  o.both_directions = false;
+  MotionPriorLearner learner(o);
+  // Frames 0..4, unit 2: (0,1) (0,2) (1,2) (1,3) (2,3) (2,4), and from frame 3, whose unit
+  // would end after the sequence, (3,4).
+  const std::vector<Track> tracks = {linear_track(0, 5, 10, 20, 1, 0)};
+  learner.add_tracks(tracks, std::vector<bool>(5, false), 1024);
+  CHECK(learner.stats().features_stored == 7);
+  CHECK(learner.features()[0] == MotionFeature(10, 20, 11, 20));
+  CHECK(learner.features()[1] == MotionFeature(10, 20, 12, 20));
+  CHECK(learner.features()[6] == MotionFeature(13, 20, 14, 20));
+  // An anomaly frame removes the pieces that span it.
+  std::vector<bool> anomaly(5, false);
+  anomaly[3] = true;
+  MotionPriorLearner flagged(o);
+  flagged.add_tracks(tracks, anomaly, 1024);
+  CHECK(flagged.stats().features_stored == 3);  // (0,1) (0,2) (1,2)
+  CHECK(flagged.stats().features_skipped_anomaly == 4);
+  // A track shorter than the unit still gives its pieces (SPEC.md mode gives none).
+  MotionPriorLearner short_track(o);
+  short_track.add_tracks({linear_track(3, 2, 0, 0, 1, 1)}, {}, 640);
+  CHECK(short_track.stats().features_stored == 1);
 }
 
 TEST_CASE("reservoir cap keeps a uniform sample of the features", "[motion_prior]") {
@@ -335,6 +367,82 @@ TEST_CASE("vocabulary agrees with brute-force nearest distances", "[motion_prior
   }
 }
 
+namespace {
+// A forward-moving camera: point (x, y) at depth z in frame 0 seen in frame f.
+cv::Point2f forward_flow(float x, float y, float z, int f) {
+  const float zz = z - 0.5f * static_cast<float>(f);
+  return {160 + (x - 160) * z / zz, 120 + (y - 120) * z / zz};
+}
+}  // namespace
+
+TEST_CASE("calibrated Tm: held-out static motions set it, fresh ones are rarely anomalous", "[motion_prior]") {
+  std::vector<Track> tracks;
+  std::mt19937 rng(2);
+  std::uniform_real_distribution<float> ux(0, 320), uy(0, 240), uz(20, 40);
+  for (int i = 0; i < 3000; ++i) {
+    const float x = ux(rng), y = uy(rng), z = uz(rng);
+    std::vector<cv::Point2f> pts;
+    for (int f = 0; f < 15; ++f) pts.push_back(forward_flow(x, y, z, f));
+    tracks.push_back(make_track(static_cast<int>(i % 20), pts, i));
+  }
+  MotionPriorOptions o;  // defaults: calibrated Tm at 5 % false alarms, pieces up to 10 frames
+  o.rounds = 20;
+  MotionPriorLearner learner(o);
+  learner.add_tracks(tracks, std::vector<bool>(40, false), 320);
+  const MotionVocabulary v = learner.learn();
+  const MotionPriorStats& st = learner.stats();
+  REQUIRE(st.tm_calibrated);
+  CHECK(st.calibration_features == 20000);
+  CHECK(st.tm == v.tm());
+  CHECK(st.calibration_q50 <= st.calibration_q90);
+  CHECK(st.calibration_q90 <= st.tm);
+  CHECK(st.tm == st.calibration_q95);  // tm_false_alarm = 0.05
+  CHECK(st.tm <= st.calibration_q99);
+  // The held-out motions are not words.
+  CHECK(learner.features().size() == st.features_stored);
+
+  // Fresh static motions at any offset up to the unit, and motions across the flow.
+  const MotionVocabulary spec(v.words(), 320, 10.0);  // SPEC.md's Tm on the same words
+  int fresh = 0, fresh_anomalous = 0, fresh_spec = 0, across_anomalous = 0;
+  std::uniform_int_distribution<int> uoff(1, 10);
+  for (int i = 0; i < 2000; ++i) {
+    const float x = ux(rng), y = uy(rng), z = uz(rng);
+    const int d = uoff(rng);
+    const cv::Point2f a = forward_flow(x, y, z, 0), b = forward_flow(x, y, z, d);
+    const MotionFeature s(a.x, a.y, b.x, b.y);
+    const MotionFeature m(a.x, a.y, ux(rng), uy(rng));  // to anywhere: a wrong match, a moving thing
+    ++fresh;
+    fresh_anomalous += v.is_anomalous(s, 320);
+    fresh_spec += spec.is_anomalous(s, 320);
+    across_anomalous += v.is_anomalous(m, 320);
+  }
+  const double rate = static_cast<double>(fresh_anomalous) / fresh;
+  INFO("Tm " << v.tm() << " (at 1024 px): fresh static anomalous " << 100 * rate << " %, at SPEC.md's Tm 10: "
+             << 100.0 * fresh_spec / fresh << " %; to random points " << 100.0 * across_anomalous / fresh << " %");
+  CHECK(rate > 0.01);
+  CHECK(rate < 0.10);  // the 5 % target, with room for sampling noise
+  CHECK(fresh_spec > 3 * fresh_anomalous);
+  CHECK(across_anomalous > 0.6 * fresh);
+
+  // Deterministic for a seed.
+  MotionPriorLearner again(o);
+  again.add_tracks(tracks, std::vector<bool>(40, false), 320);
+  CHECK(again.learn().tm() == v.tm());
+
+  // A set threshold is kept as it is; with too few features to hold any out, Tm falls back to 10.
+  o.tm = 7;
+  MotionPriorLearner fixed(o);
+  fixed.add_tracks(tracks, std::vector<bool>(40, false), 320);
+  CHECK(fixed.learn().tm() == 7);
+  CHECK_FALSE(fixed.stats().tm_calibrated);
+  MotionPriorOptions few;
+  MotionPriorLearner tiny(few);
+  tiny.add_tracks({linear_track(0, 4, 10, 10, 1, 0)}, {}, 320);
+  REQUIRE(tiny.features().size() < 50);
+  CHECK(tiny.learn().tm() == 10);
+  CHECK_FALSE(tiny.stats().tm_calibrated);
+}
+
 TEST_CASE("learner end to end, map-file round trip, corrupt sections raise IoError", "[motion_prior]") {
   // Tracks of a forward-moving camera: points flow away from the image centre.
   std::vector<Track> tracks;
@@ -351,6 +459,8 @@ TEST_CASE("learner end to end, map-file round trip, corrupt sections raise IoErr
   }
   MotionPriorOptions o;
   o.rounds = 20;
+  o.tm = 10;               // SPEC.md's fixed threshold and single unit-length pieces
+  o.all_offsets = false;
   MotionPriorLearner learner(o);
   learner.add_tracks(tracks, std::vector<bool>(40, false), 320);
   const MotionVocabulary v = learner.learn();

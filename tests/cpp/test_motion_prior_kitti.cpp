@@ -153,10 +153,16 @@ TEST_CASE("KITTI: learned on sequence 2, static matches of sequence 1 vs wrong m
       std::cout << " " << tm << ": " << share_above(r.dists, tm * width / 1024.0) << " % (wrong "
                 << share_above(r.wrong_dists, tm * width / 1024.0) << " %)";
     std::cout << "\n";
-    // At the default Tm (10 px at 1024) almost every motion is anomalous here: 51 training
-    // frames (33 of them anomaly frames) give too few words to cover KITTI's flow within
-    // 12 px (docs/motion_prior.md). The vocabulary still separates static from wrong
-    // matches at a looser threshold:
+    // SPEC.md's Tm (10 px at 1024) judges 91-97 % of these static matches anomalous: 51
+    // training frames (33 of them anomaly frames) give too few words to cover KITTI's
+    // flow within 12 px. The calibrated Tm (default) sets the threshold from held-out
+    // training motions of sequence 2; sequence 1 is another street (straight where 2
+    // curves), so its static rate is above the 5 % target, but far below the wrong matches'.
+    REQUIRE(L.stats.tm_calibrated);
+    CHECK(r.rate < 0.30);
+    CHECK(r.wrong_rate > 0.65);
+    CHECK(r.rate < r.wrong_rate / 3);
+    CHECK(share_above(r.dists, 10.0 * width / 1024.0) > 90.0);  // SPEC.md's Tm
     const double t50 = 50.0 * width / 1024.0;
     CHECK(share_above(r.dists, t50) < share_above(r.wrong_dists, t50));
     if (gap == 2) {

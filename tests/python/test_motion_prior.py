@@ -23,8 +23,11 @@ def forward_tracks(n=1500, frames=15, width=320, height=240, seed=0):
 
 def test_options_defaults_and_checks():
     o = cd.MotionPriorOptions()
-    assert (o.database_size, o.rounds, o.words, o.tm, o.reference_width, o.unit_offset) == (10000, 100, 1000, 10.0,
+    assert (o.database_size, o.rounds, o.words, o.tm, o.reference_width, o.unit_offset) == (10000, 100, 1000, 0.0,
                                                                                               1024, 10)
+    assert o.tm_false_alarm == 0.05 and o.all_offsets and o.calibration_features == 20000
+    with pytest.raises(ValueError, match="tm_false_alarm"):
+        cd.MotionPriorOptions(tm_false_alarm=1.5)
     assert cd.MotionPriorOptions(rounds=7).rounds == 7
     with pytest.raises(ValueError, match="rounds"):
         cd.MotionPriorOptions(rounds=0)
@@ -33,7 +36,8 @@ def test_options_defaults_and_checks():
 
 
 def test_learn_test_save_load(tmp_path):
-    learner = cd.MotionPriorLearner(cd.MotionPriorOptions(rounds=20, words=1000))
+    # SPEC.md's settings: one 10-frame piece per start frame, Tm = 10 px.
+    learner = cd.MotionPriorLearner(cd.MotionPriorOptions(rounds=20, words=1000, tm=10, all_offsets=False))
     anomaly = [False] * 40
     anomaly[30] = True
     learner.add_tracks(forward_tracks(), anomaly, image_width=320)
@@ -67,6 +71,17 @@ def test_learn_test_save_load(tmp_path):
     mw.write(path)
     back = cd.MotionVocabulary.load(cd.MapFileReader(path))
     assert np.array_equal(back.words, vocab.words) and back.image_width == 320 and back.tm == 10.0
+
+    # The default calibrates Tm on held-out motions: few fresh static motions are anomalous.
+    cal = cd.MotionPriorLearner(cd.MotionPriorOptions(rounds=20))
+    cal.add_tracks(forward_tracks(), anomaly, image_width=320)
+    cvocab = cal.learn()
+    cs = cal.stats
+    assert cs.tm_calibrated and cs.calibration_features > 0 and cvocab.tm == pytest.approx(cs.tm)
+    assert cs.calibration_q50 <= cs.tm <= cs.calibration_q99 and cs.tm == pytest.approx(cs.calibration_q95)
+    held = cal.features[::7][:2000]  # stored motions, words or not: at most ~5 % beyond Tm
+    assert vocab.anomalous(held, 320).mean() > cvocab.anomalous(held, 320).mean()
+    assert cvocab.anomalous(held, 320).mean() < 0.08
 
     # Corrupt bytes raise IoError (a RuntimeError), naming the context.
     b = vocab.to_bytes()
