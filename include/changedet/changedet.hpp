@@ -70,7 +70,9 @@ struct ChangeDetectorOptions {
     p["R"] = localization.top_r;
     p["K"] = scorer.k;
     p["B"] = bits;
-    p["Tm"] = motion_prior.tm;
+    p["Tm"] = motion_prior.tm;  // 0 = calibrated when the map was built (map info shows the value)
+    p["Tm_false_alarm"] = motion_prior.tm_false_alarm;
+    p["motion_all_offsets"] = motion_prior.all_offsets;
     p["Tc"] = egomotion.curvature_threshold_deg;
     p["L"] = egomotion.curvature_window;
     p["N"] = motion_prior.database_size;
@@ -88,7 +90,8 @@ struct ChangeDetectorOptions {
 };
 
 /// Sets one parameter by its SPEC.md name from text (what `--set KEY=VALUE` and the YAML
-/// reader use): R, K, B, Tm, Tc, L, N, rounds, words, vocab, keyframe_step, keyframe_mode
+/// reader use): R, K, B, Tm (0 = calibrated), Tm_false_alarm, motion_all_offsets (0/1), Tc, L, N,
+/// rounds, words, vocab, keyframe_step, keyframe_mode
 /// ("every_n" | "track_survival"), motion_prior (0/1), skip_prior_on_anomaly_keyframes (0/1),
 /// projection_seed, bolcf_image_width. Throws std::invalid_argument naming the key or value.
 inline void set_option(ChangeDetectorOptions& o, const std::string& key, const std::string& value) {
@@ -113,6 +116,8 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
   else if (key == "K") o.scorer.k = integer();
   else if (key == "B") o.bits = integer();
   else if (key == "Tm") o.motion_prior.tm = number();
+  else if (key == "Tm_false_alarm") o.motion_prior.tm_false_alarm = number();
+  else if (key == "motion_all_offsets") o.motion_prior.all_offsets = flag();
   else if (key == "Tc") o.egomotion.curvature_threshold_deg = number();
   else if (key == "L") o.egomotion.curvature_window = integer();
   else if (key == "N") o.motion_prior.database_size = integer();
@@ -467,6 +472,7 @@ class ChangeDetector {
     meta["frames"] = frames_.size();
     meta["keyframes"] = keyframes().size();
     meta["motion_words"] = prior_ ? prior_->size() : 0;
+    meta["motion_tm"] = prior_ ? prior_->tm() : 0.0;  // the threshold in use (calibrated or set)
     meta["vocabulary_words"] = vocabulary_ ? vocabulary_->size() : 0;
     meta["image_width"] = image_size_.width;
     meta["image_height"] = image_size_.height;
