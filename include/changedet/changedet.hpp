@@ -145,14 +145,17 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
 /// set_option, plus a `bolcf` mapping (docs/bolcf.md). Unknown keys are an error (typos
 /// must not pass silently); errors are IoError naming the file.
 inline ChangeDetectorOptions read_options_file(const std::string& path, ChangeDetectorOptions o = {}) {
-  cv::FileStorage fs;
-  try {
-    fs.open(path, cv::FileStorage::READ);
-  } catch (const cv::Exception& e) {
-    throw IoError(path + ": cannot parse options file: " + e.what());
-  }
-  CHANGEDET_IO_CHECK(fs.isOpened(), path << ": cannot open options file");
+  // Checked before OpenCV parses it (core/file_storage.hpp: a size limit, one YAML document).
+  const cv::FileStorage fs = open_file_storage(path, "options file");
   const cv::FileNode root = fs.root();
+  // A file that is empty or holds no mapping sets nothing; any other top-level node (a list,
+  // a lone value) is an error: keys() would assert (fuzz_options finding).
+  if (root.empty() || root.isNone()) {
+    o.check();
+    return o;
+  }
+  CHANGEDET_IO_CHECK(root.isMap(), path << ": expected a mapping of options (KEY: VALUE), found a "
+                                        << (root.isSeq() ? "list" : "single value"));
   try {
     if (!root["bolcf"].empty()) o.bolcf = BolcfOptions::from_config_file(path);
     for (const auto& key : root.keys()) {
@@ -176,6 +179,8 @@ inline ChangeDetectorOptions read_options_file(const std::string& path, ChangeDe
     o.check();
   } catch (const std::invalid_argument& e) {
     throw IoError(path + ": " + e.what());
+  } catch (const cv::Exception& e) {
+    throw IoError(path + ": cannot read options: " + e.what());
   }
   return o;
 }

@@ -3,6 +3,7 @@
 #pragma once
 
 #include "changedet/core/check.hpp"
+#include "changedet/core/file_storage.hpp"
 #include "changedet/core/json.hpp"
 #include "changedet/core/map_file.hpp"
 #include "changedet/core/sequence.hpp"

@@ -67,13 +67,7 @@ void for_frames(const Sequence& seq, const std::vector<std::size_t>& frames,
 }  // namespace
 
 BolcfOptions BolcfOptions::from_config_file(const std::string& path) {
-  cv::FileStorage fs;
-  try {
-    fs.open(path, cv::FileStorage::READ);
-  } catch (const cv::Exception& e) {
-    CHANGEDET_IO_CHECK(false, path << ": cannot parse the config: " << e.what());
-  }
-  CHANGEDET_IO_CHECK(fs.isOpened(), path << ": cannot open the config");
+  const cv::FileStorage fs = open_file_storage(path, "config");
   BolcfOptions o;
   // fs["bolcf"] asserts unless the top level is a mapping (fuzz_options finding).
   const cv::FileNode top = fs.root();

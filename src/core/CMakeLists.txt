@@ -1,4 +1,4 @@
-changedet_add_module(core SOURCES types.cpp serialize.cpp map_file.cpp sequence.cpp json.cpp)
+changedet_add_module(core SOURCES types.cpp serialize.cpp map_file.cpp sequence.cpp json.cpp file_storage.cpp)
 changedet_add_test(core SOURCES
   ${PROJECT_SOURCE_DIR}/tests/cpp/test_core_types.cpp
   ${PROJECT_SOURCE_DIR}/tests/cpp/test_core_map_file.cpp
