@@ -267,6 +267,25 @@ int main(int argc, char** argv) try {
     for (int c = 0; c < 3; ++c)
       std::cout << "  " << kClassName[c] << ": " << d[c].size() << " 1-NN matches, " << 100 * share_above(d[c], t)
                 << " % anomalous\n";
+    // What the scorer makes of it: L(f) = min over the K neighbours of d * (1 + M), per query
+    // feature; how well L separates moving-object features from static ones (AUC), with and
+    // without the prior.
+    std::vector<double> l_with[2], l_without[2];
+    for (std::size_t i = 0; i < matches.size();) {
+      std::size_t e = i + 1;
+      while (e < matches.size() && matches[e].rank != 0) ++e;
+      double lw = 1e30, lo = 1e30;
+      for (std::size_t k = i; k < e; ++k) {
+        lo = std::min<double>(lo, matches[k].hamming);
+        lw = std::min<double>(lw, matches[k].hamming * (voc.is_anomalous(matches[k].m, width) ? 2.0 : 1.0));
+      }
+      const int moving = matches[i].cls == kMoving;
+      l_with[moving].push_back(lw);
+      l_without[moving].push_back(lo);
+      i = e;
+    }
+    std::cout << "  L(f) AUC moving vs static features: " << auc(l_with[1], l_with[0]) << " with the prior, "
+              << auc(l_without[1], l_without[0]) << " without\n";
     std::cout << "  AUC moving vs static-correct " << auc(d[kMoving], d[kStaticCorrect]) << "; curve over Tm (px at "
               << "1024) static-correct / moving anomalous %:";
     for (double tm : {5.0, 10.0, 20.0, 30.0, 40.0, 60.0, 80.0, 120.0})
