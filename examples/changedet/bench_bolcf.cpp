@@ -1,7 +1,8 @@
 // `bolcf_query` row of changedet bench: NBNN query latency against map size (1k, 10k,
 // 50k images of synthetic 20-bit codes over a 65,536-word vocabulary of 128-D exemplars),
-// fast search vs exact brute force on the same queries, recall of the exact top-10, and
-// bytes per map image for the codes.
+// fast search (defaults: vocabulary-tree word search) vs exact brute force on the same
+// queries, recall of the exact top-10, and bytes per map image for the codes. The note also
+// gives the previous default (FLANN word search, 32 words, 512 checks) on the same queries.
 #include <chrono>
 #include <iostream>
 #include <numeric>
@@ -63,7 +64,7 @@ BenchRow run(bool quick) {
       for (int j = 0; j < per_image; ++j) c[j] = word_of[route[static_cast<std::size_t>(i) * step + j]];
       index.add(i, c);
     }
-    double fast_ms = 0, exact_ms = 0, recall = 0, reranked = 0;
+    double fast_ms = 0, exact_ms = 0, recall = 0, reranked = 0, flann_ms = 0, flann_recall = 0;
     int top1 = 0;
     const int nq = exact_queries[s];
     for (int qi = 0; qi < nq; ++qi) {
@@ -81,7 +82,15 @@ BenchRow run(bool quick) {
       const auto ex = index.query(q, eo);
       exact_ms += ms_since(t0);
       QueryStats st;
-      index.query(q, QueryOptions{}, &st);  // warm-up (FLANN trees are built on first use)
+      QueryOptions previous;  // the default before the vocabulary-tree search
+      previous.word_search = WordSearch::Flann;
+      previous.knn_words = 32;
+      previous.flann_checks = 512;
+      index.query(q, previous, &st);  // warm-up (FLANN trees are built on first use)
+      t0 = std::chrono::steady_clock::now();
+      const auto fl = index.query(q, previous, &st);
+      flann_ms += ms_since(t0);
+      flann_recall += BolcfIndex::recall(ex, fl);
       t0 = std::chrono::steady_clock::now();
       const auto fa = index.query(q, QueryOptions{}, &st);
       fast_ms += ms_since(t0);
@@ -89,12 +98,14 @@ BenchRow run(bool quick) {
       reranked += st.reranked;
       top1 += !fa.empty() && std::abs(fa[0].frame - at) <= 1;
     }
-    fast_ms /= nq, exact_ms /= nq, recall /= nq, reranked /= nq;
+    fast_ms /= nq, exact_ms /= nq, recall /= nq, reranked /= nq, flann_ms /= nq, flann_recall /= nq;
     note << " " << sizes[s] << " images: fast " << fast_ms << " ms, exact " << exact_ms << " ms (x"
          << exact_ms / fast_ms << "), recall@10 " << recall << " over " << nq << " queries, reranked " << reranked
-         << ", top-1 " << top1 << "/" << nq << ", " << index.bytes_per_image() << " B/image;";
+         << ", top-1 " << top1 << "/" << nq << ", " << index.bytes_per_image() << " B/image; previous default (FLANN) "
+         << flann_ms << " ms, recall@10 " << flann_recall << ";";
     std::cerr << "bolcf_query: " << sizes[s] << " images: fast " << fast_ms << " ms, exact " << exact_ms
-              << " ms, recall@10 " << recall << ", " << index.bytes_per_image() << " bytes/image" << std::endl;
+              << " ms, recall@10 " << recall << ", " << index.bytes_per_image() << " bytes/image; previous default "
+              << "(FLANN word search) " << flann_ms << " ms, recall@10 " << flann_recall << std::endl;
     row.ms = fast_ms;
     row.baseline_ms = exact_ms;
   }

@@ -141,6 +141,13 @@ cv::Mat read_onnx_tensor(const std::string& path);
 // Vocabulary
 // ---------------------------------------------------------------------------------------
 
+/// How the fast search finds a query feature's nearest words in a vocabulary of more than
+/// Vocabulary::kExactNearestWordsBelow words (smaller ones are searched exactly).
+enum class WordSearch {
+  VocabularyTree,  ///< best-bin-first descent of the vocabulary's own k-means tree
+  Flann,           ///< 4 randomized FLANN kd-trees over the exemplars (built on first use)
+};
+
 /// Hierarchical k-means (SPEC: up to 2^20 words, 20-bit codes).
 struct VocabularyOptions {
   int words = 1 << 20;     ///< maximum number of words (leaves), 2..2^20
@@ -186,6 +193,17 @@ class Vocabulary {
   bool empty() const { return size() == 0; }
   /// Word exemplars, W x D CV_32F (row w = f̄(w)).
   const cv::Mat& exemplars() const;
+  /// Lower bounds for exact NBNN: an orthonormal basis of the exemplars' kBoundDims
+  /// principal axes (basis, kBoundDims x D) and every exemplar projected on it (projected,
+  /// W x kBoundDims). Since ‖basis (a − b)‖ ≤ ‖a − b‖, a projected distance bounds the full one
+  /// from below, so the exact distance skips most full-length comparisons without changing
+  /// its result. Computed on first use (thread-safe); empty when D < 2 kBoundDims.
+  struct BoundProjection {
+    cv::Mat basis;
+    cv::Mat projected;
+  };
+  static constexpr int kBoundDims = 16;
+  const BoundProjection& bound_projection() const;
   /// The word of one descriptor (tree descent), and of each row of an N x D matrix.
   std::uint32_t encode(const float* descriptor) const;
   std::vector<std::uint32_t> encode(const cv::Mat& descriptors) const;
@@ -195,6 +213,12 @@ class Vocabulary {
   /// ascending. Thread-safe.
   void nearest_words(const cv::Mat& queries, int k, int checks, std::vector<std::uint32_t>& words,
                      std::vector<float>& distances) const;
+  /// The same with a choice of the approximate search: WordSearch::Flann as above, or
+  /// WordSearch::VocabularyTree, a best-bin-first search of the vocabulary tree that
+  /// examines at least `checks` words (parallel over the query rows). Returned distances
+  /// are exact for the words returned; which words are found is approximate.
+  void nearest_words(const cv::Mat& queries, int k, int checks, std::vector<std::uint32_t>& words,
+                     std::vector<float>& distances, WordSearch method) const;
 
   /// Serialised bytes (section "bolcf.vocabulary") and back; errors name `context`.
   std::vector<std::uint8_t> to_bytes() const;
@@ -222,8 +246,11 @@ struct QueryOptions {
   int top_r = 10;            ///< SPEC R
   bool exact = false;        ///< brute-force NBNN over every allowed map image
   // fast search
-  int knn_words = 32;        ///< nearest words looked up per query feature
-  int flann_checks = 512;    ///< FLANN leaves checked per nearest-word search
+  int knn_words = 128;       ///< nearest words looked up per query feature
+  /// How those nearest words are found (vocabularies above 2,048 words; smaller: exact).
+  WordSearch word_search = WordSearch::VocabularyTree;
+  int tree_checks = 512;     ///< VocabularyTree: words examined per nearest-word search
+  int flann_checks = 512;    ///< Flann: leaves checked per nearest-word search
   int max_rerank = 50;       ///< exact re-rankings at most (in bound order; at least top_r)
   // exclusion: frames f with |f - exclude_frame| <= exclusion are left out (SPEC: 400)
   int exclude_frame = -1;    ///< < 0: no exclusion
@@ -291,7 +318,10 @@ class BolcfIndex {
   static double recall(const std::vector<QueryResult>& reference, const std::vector<QueryResult>& result);
 
  private:
-  double exact_distance(const cv::Mat& q, std::size_t entry, double stop_above) const;
+  // q: N x D query descriptors; qp: their projection on the vocabulary's bound basis
+  // (N x kBoundDims, or empty: no lower bounds).
+  double exact_distance(const cv::Mat& q, const cv::Mat& qp, std::size_t entry, double stop_above) const;
+  cv::Mat project_for_bounds(const cv::Mat& q) const;
   std::shared_ptr<const Vocabulary> vocab_;
   std::vector<int> frames_;
   std::vector<std::vector<std::uint32_t>> codes_;

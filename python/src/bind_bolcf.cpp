@@ -137,6 +137,10 @@ CHANGEDET_PYTHON_BINDINGS(10, bolcf) {
   m.def("read_onnx_tensor", [](const std::string& p) { return nd_to_numpy(read_onnx_tensor(p)); }, py::arg("path"),
         "An ONNX TensorProto .pb file (float) as a numpy array.");
 
+  py::enum_<WordSearch>(m, "WordSearch", "How the fast search finds the nearest words of a large vocabulary.")
+      .value("VOCABULARY_TREE", WordSearch::VocabularyTree, "best-bin-first in the vocabulary's k-means tree (default)")
+      .value("FLANN", WordSearch::Flann, "4 randomized FLANN kd-trees over the exemplars");
+
   py::class_<VocabularyOptions>(m, "VocabularyOptions", "Hierarchical k-means options (SPEC: up to 2^20 words).")
       .def(py::init([](py::kwargs kw) {
              VocabularyOptions o;
@@ -196,13 +200,13 @@ CHANGEDET_PYTHON_BINDINGS(10, bolcf) {
           py::arg("descriptors"), "Word code (uint32) of each row.")
       .def(
           "nearest_words",
-          [](const Vocabulary& v, const py::array& d, int k, int checks) {
+          [](const Vocabulary& v, const py::array& d, int k, int checks, WordSearch method) {
             const cv::Mat x = descriptors_from_numpy(d, "queries");
             std::vector<std::uint32_t> w;
             std::vector<float> dist;
             {
               py::gil_scoped_release release;
-              v.nearest_words(x, k, checks, w, dist);
+              v.nearest_words(x, k, checks, w, dist, method);
             }
             const int kk = std::min(k, v.size());
             py::array_t<std::uint32_t> wa({static_cast<py::ssize_t>(x.rows), static_cast<py::ssize_t>(kk)});
@@ -211,7 +215,8 @@ CHANGEDET_PYTHON_BINDINGS(10, bolcf) {
             std::copy(dist.begin(), dist.end(), da.mutable_data());
             return py::make_tuple(wa, da);
           },
-          py::arg("queries"), py::arg("k"), py::arg("checks") = 512, "(words, distances), each (N, k), ascending.");
+          py::arg("queries"), py::arg("k"), py::arg("checks") = 512, py::arg("method") = WordSearch::Flann,
+          "(words, distances), each (N, k), ascending; exact up to 2,048 words, else approximate by `method`.");
 
   m.def(
       "train_vocabulary",
@@ -237,7 +242,9 @@ CHANGEDET_PYTHON_BINDINGS(10, bolcf) {
       .def_readwrite("top_r", &QueryOptions::top_r)
       .def_readwrite("exact", &QueryOptions::exact)
       .def_readwrite("knn_words", &QueryOptions::knn_words)
-      .def_readwrite("flann_checks", &QueryOptions::flann_checks)
+      .def_readwrite("word_search", &QueryOptions::word_search)
+      .def_readwrite("tree_checks", &QueryOptions::tree_checks, "words examined per search (VOCABULARY_TREE)")
+      .def_readwrite("flann_checks", &QueryOptions::flann_checks, "leaves checked per search (FLANN)")
       .def_readwrite("max_rerank", &QueryOptions::max_rerank)
       .def_readwrite("exclude_frame", &QueryOptions::exclude_frame)
       .def_readwrite("exclusion", &QueryOptions::exclusion)

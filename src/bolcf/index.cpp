@@ -15,6 +15,9 @@ void QueryOptions::check() const {
   CHANGEDET_CHECK(top_r >= 1, "QueryOptions.top_r: " << top_r << " (at least 1)");
   CHANGEDET_CHECK(knn_words >= 1 && knn_words <= 4096, "QueryOptions.knn_words: " << knn_words << " not in 1..4096");
   CHANGEDET_CHECK(flann_checks >= 1, "QueryOptions.flann_checks: " << flann_checks << " (at least 1)");
+  CHANGEDET_CHECK(tree_checks >= 1, "QueryOptions.tree_checks: " << tree_checks << " (at least 1)");
+  CHANGEDET_CHECK(word_search == WordSearch::VocabularyTree || word_search == WordSearch::Flann,
+                  "QueryOptions.word_search: unknown value " << static_cast<int>(word_search));
   CHANGEDET_CHECK(max_rerank >= 1, "QueryOptions.max_rerank: " << max_rerank << " (at least 1)");
   CHANGEDET_CHECK(exclusion >= 0, "QueryOptions.exclusion: " << exclusion << " (>= 0)");
 }
@@ -47,15 +50,72 @@ void BolcfIndex::add_descriptors(int frame, const cv::Mat& descriptors) {
   add(frame, vocab_->encode(descriptors));
 }
 
-double BolcfIndex::exact_distance(const cv::Mat& q, std::size_t entry, double stop_above) const {
+namespace {
+// Squared distance of two kBoundDims-vectors (four independent sums).
+inline float bound_sqr(const float* a, const float* b) {
+  static_assert(Vocabulary::kBoundDims % 4 == 0, "bound dimensions come in fours");
+  float s[4] = {0, 0, 0, 0};
+  for (int i = 0; i < Vocabulary::kBoundDims; i += 4)
+    for (int j = 0; j < 4; ++j) {
+      const float d = a[i + j] - b[i + j];
+      s[j] += d * d;
+    }
+  return (s[0] + s[1]) + (s[2] + s[3]);
+}
+}  // namespace
+
+cv::Mat BolcfIndex::project_for_bounds(const cv::Mat& q) const {
+  const Vocabulary::BoundProjection& bp = vocab_->bound_projection();
+  if (bp.basis.empty()) return cv::Mat();
+  cv::Mat out(q.rows, Vocabulary::kBoundDims, CV_32F);
+  for (int f = 0; f < q.rows; ++f) {
+    const float* p = q.ptr<float>(f);
+    for (int j = 0; j < Vocabulary::kBoundDims; ++j) {
+      const float* v = bp.basis.ptr<float>(j);
+      double acc = 0;
+      for (int d = 0; d < q.cols; ++d) acc += double(p[d]) * v[d];
+      out.at<float>(f, j) = static_cast<float>(acc);
+    }
+  }
+  return out;
+}
+
+double BolcfIndex::exact_distance(const cv::Mat& q, const cv::Mat& qp, std::size_t entry, double stop_above) const {
   const auto& codes = codes_[entry];
   const cv::Mat& ex = vocab_->exemplars();
   const int dim = q.cols;
+  const std::size_t m = codes.size();
   double sum = 0;
+  if (qp.empty()) {
+    for (int f = 0; f < q.rows; ++f) {
+      const float* p = q.ptr<float>(f);
+      float best = std::numeric_limits<float>::max();
+      for (auto w : codes) best = std::min(best, cv::hal::normL2Sqr_(p, ex.ptr<float>(static_cast<int>(w)), dim));
+      sum += std::sqrt(static_cast<double>(best));
+      if (sum > stop_above) return sum;
+    }
+    return sum;
+  }
+  // With lower bounds: the projected distance of every word first, the full distance of
+  // the word with the smallest bound, then of the others only where the bound does not
+  // already exceed the best full distance. The margin covers rounding in the projection,
+  // so the minimum found is the brute-force minimum, bit for bit.
+  const cv::Mat& pe = vocab_->bound_projection().projected;
+  thread_local std::vector<float> lb;
+  lb.resize(m);
   for (int f = 0; f < q.rows; ++f) {
     const float* p = q.ptr<float>(f);
-    float best = std::numeric_limits<float>::max();
-    for (auto w : codes) best = std::min(best, cv::hal::normL2Sqr_(p, ex.ptr<float>(static_cast<int>(w)), dim));
+    const float* pp = qp.ptr<float>(f);
+    std::size_t arg = 0;
+    for (std::size_t i = 0; i < m; ++i) {
+      lb[i] = bound_sqr(pp, pe.ptr<float>(static_cast<int>(codes[i])));
+      if (lb[i] < lb[arg]) arg = i;
+    }
+    float best = cv::hal::normL2Sqr_(p, ex.ptr<float>(static_cast<int>(codes[arg])), dim);
+    for (std::size_t i = 0; i < m; ++i) {
+      if (i == arg || lb[i] > best * 1.0001f + 1e-5f) continue;
+      best = std::min(best, cv::hal::normL2Sqr_(p, ex.ptr<float>(static_cast<int>(codes[i])), dim));
+    }
     sum += std::sqrt(static_cast<double>(best));
     if (sum > stop_above) return sum;
   }
@@ -75,7 +135,7 @@ double BolcfIndex::distance(const cv::Mat& descriptors, int frame) const {
   const auto it = entry_of_.find(frame);
   CHANGEDET_CHECK(it != entry_of_.end(), "BolcfIndex::distance: frame " << frame << " is not in the index");
   const cv::Mat q = descriptors.isContinuous() ? descriptors : descriptors.clone();
-  return exact_distance(q, it->second, std::numeric_limits<double>::infinity());
+  return exact_distance(q, project_for_bounds(q), it->second, std::numeric_limits<double>::infinity());
 }
 
 std::vector<QueryResult> BolcfIndex::query(const cv::Mat& descriptors, int top_r,
@@ -97,6 +157,7 @@ std::vector<QueryResult> BolcfIndex::query(const cv::Mat& descriptors, const Que
   CHANGEDET_CHECK(descriptors.rows > 0, "BolcfIndex::query: no query descriptors");
   CHANGEDET_CHECK(cv::checkRange(descriptors), "BolcfIndex::query: descriptors hold NaN or Inf");
   const cv::Mat q = descriptors.isContinuous() ? descriptors : descriptors.clone();
+  const cv::Mat qp = project_for_bounds(q);
   const std::size_t n_entries = frames_.size();
 
   // The mask is evaluated here, in the calling thread, once per frame.
@@ -118,7 +179,7 @@ std::vector<QueryResult> BolcfIndex::query(const cv::Mat& descriptors, const Que
     std::vector<double> dist(n_entries, std::numeric_limits<double>::infinity());
     cv::parallel_for_(cv::Range(0, static_cast<int>(n_entries)), [&](const cv::Range& rg) {
       for (int e = rg.start; e < rg.end; ++e)
-        if (ok[e]) dist[e] = exact_distance(q, static_cast<std::size_t>(e), std::numeric_limits<double>::infinity());
+        if (ok[e]) dist[e] = exact_distance(q, qp, static_cast<std::size_t>(e), std::numeric_limits<double>::infinity());
     });
     std::vector<QueryResult> all;
     all.reserve(searched);
@@ -133,7 +194,8 @@ std::vector<QueryResult> BolcfIndex::query(const cv::Mat& descriptors, const Que
     const int k = std::min(options.knn_words, vocab_->size());
     std::vector<std::uint32_t> words;
     std::vector<float> wd;
-    vocab_->nearest_words(q, k, options.flann_checks, words, wd);
+    const bool tree = options.word_search == WordSearch::VocabularyTree;
+    vocab_->nearest_words(q, k, tree ? options.tree_checks : options.flann_checks, words, wd, options.word_search);
     // 2. Lower bounds: a feature whose list holds one of the image's words contributes that
     //    word's distance (the nearest such); otherwise at least its k-th distance.
     double base = 0;
@@ -169,7 +231,7 @@ std::vector<QueryResult> BolcfIndex::query(const cv::Mat& descriptors, const Que
       }
       if (i == limit) break;
       const std::uint32_t e = cand[i].second;
-      const double d = exact_distance(q, e, worst);
+      const double d = exact_distance(q, qp, e, worst);
       ++st.reranked;
       const QueryResult res{frames_[e], d};
       if (best.size() < r || better(res, best.back())) {

@@ -2,6 +2,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <mutex>
 #include <numeric>
 
@@ -33,6 +34,8 @@ struct Vocabulary::Impl {
   cv::Mat exemplars;  // words x D
   mutable std::once_flag flann_once;
   mutable std::unique_ptr<flann::Index<flann::L2<float>>> flann;
+  mutable std::once_flag bound_once;
+  mutable BoundProjection bound;
 
   void finish() {
     int words = 0;
@@ -56,6 +59,68 @@ struct Vocabulary::Impl {
     }
     return static_cast<std::uint32_t>(nodes[node].word);
   }
+
+  // Best-bin-first search of the k nearest words of `q` in the vocabulary tree: descend to
+  // the nearest child at every level, queueing the other children by the distance to their
+  // centroid; resume from the nearest queued node until `checks` words were examined (and
+  // at least k). Sibling centroids (and leaf exemplars) are consecutive rows, so every step
+  // reads contiguous memory. Output: k words with squared distances, ascending.
+  void tree_knn(const float* q, int k, int checks, std::vector<std::pair<float, std::int32_t>>& best,
+                std::vector<std::pair<float, std::int32_t>>& queue) const {
+    best.clear();
+    queue.clear();
+    const auto farther = [](const std::pair<float, std::int32_t>& a, const std::pair<float, std::int32_t>& b) {
+      return a.first > b.first || (a.first == b.first && a.second > b.second);
+    };
+    const auto nearer = [](const std::pair<float, std::int32_t>& a, const std::pair<float, std::int32_t>& b) {
+      return a.first < b.first || (a.first == b.first && a.second < b.second);
+    };
+    int checked = 0;
+    const auto add_word = [&](float d, std::int32_t w) {
+      ++checked;
+      if (static_cast<int>(best.size()) < k) {
+        best.emplace_back(d, w);
+        std::push_heap(best.begin(), best.end(), nearer);  // max-heap: the worst on top
+      } else if (nearer({d, w}, best.front())) {
+        std::pop_heap(best.begin(), best.end(), nearer);
+        best.back() = {d, w};
+        std::push_heap(best.begin(), best.end(), nearer);
+      }
+    };
+    if (nodes[0].num_children == 0) {  // a one-word vocabulary
+      add_word(cv::hal::normL2Sqr_(q, centroids.ptr<float>(0), dim), nodes[0].word);
+    }
+    std::int32_t node = 0;
+    for (;;) {
+      while (node >= 0 && nodes[node].num_children > 0) {
+        const Node& n = nodes[node];
+        std::int32_t next = -1;
+        float next_d = std::numeric_limits<float>::max();
+        for (std::int32_t c = n.first_child; c < n.first_child + n.num_children; ++c) {
+          const float d = cv::hal::normL2Sqr_(q, centroids.ptr<float>(c), dim);
+          if (nodes[c].num_children == 0) {
+            add_word(d, nodes[c].word);
+          } else if (next < 0 || d < next_d) {
+            if (next >= 0) {
+              queue.emplace_back(next_d, next);
+              std::push_heap(queue.begin(), queue.end(), farther);  // min-heap: the nearest on top
+            }
+            next = c;
+            next_d = d;
+          } else {
+            queue.emplace_back(d, c);
+            std::push_heap(queue.begin(), queue.end(), farther);
+          }
+        }
+        node = next;
+      }
+      if (queue.empty() || (checked >= checks && static_cast<int>(best.size()) >= k)) break;
+      std::pop_heap(queue.begin(), queue.end(), farther);
+      node = queue.back().second;
+      queue.pop_back();
+    }
+    std::sort(best.begin(), best.end(), nearer);
+  }
 };
 
 Vocabulary::Vocabulary() : impl_(std::make_unique<Impl>()) {}
@@ -66,6 +131,47 @@ Vocabulary& Vocabulary::operator=(Vocabulary&&) noexcept = default;
 int Vocabulary::size() const { return impl_->exemplars.rows; }
 int Vocabulary::dimension() const { return impl_->dim; }
 const cv::Mat& Vocabulary::exemplars() const { return impl_->exemplars; }
+
+const Vocabulary::BoundProjection& Vocabulary::bound_projection() const {
+  std::call_once(impl_->bound_once, [this] {
+    const cv::Mat& ex = impl_->exemplars;
+    if (ex.rows < kBoundDims || ex.cols < 2 * kBoundDims) return;
+    // Principal axes of (at most 20,000 evenly spaced) exemplars: deterministic, and any
+    // orthonormal basis gives valid bounds; the principal one gives tight ones.
+    const int step = std::max(1, ex.rows / 20000);
+    cv::Mat sample;
+    for (int i = 0; i < ex.rows; i += step) sample.push_back(ex.row(i));
+    const cv::PCA pca(sample, cv::noArray(), cv::PCA::DATA_AS_ROW, kBoundDims);
+    BoundProjection b;
+    pca.eigenvectors.convertTo(b.basis, CV_32F);
+    // Re-orthonormalise in double (Gram-Schmidt) so the bound holds to rounding.
+    cv::Mat basis64;
+    b.basis.convertTo(basis64, CV_64F);
+    for (int i = 0; i < basis64.rows; ++i) {
+      cv::Mat r = basis64.row(i);
+      for (int j = 0; j < i; ++j) r -= basis64.row(j).dot(r) * basis64.row(j);
+      const double len = cv::norm(r);
+      if (!(len > 1e-6)) return;  // degenerate axes: no bounds (the plain exact distance)
+      r /= len;
+    }
+    basis64.convertTo(b.basis, CV_32F);
+    b.projected.create(ex.rows, kBoundDims, CV_32F);
+    cv::parallel_for_(cv::Range(0, ex.rows), [&](const cv::Range& r) {
+      for (int i = r.start; i < r.end; ++i) {
+        const float* e = ex.ptr<float>(i);
+        float* o = b.projected.ptr<float>(i);
+        for (int j = 0; j < kBoundDims; ++j) {
+          const float* v = b.basis.ptr<float>(j);
+          double acc = 0;
+          for (int d = 0; d < ex.cols; ++d) acc += double(e[d]) * v[d];
+          o[j] = static_cast<float>(acc);
+        }
+      }
+    });
+    impl_->bound = std::move(b);
+  });
+  return impl_->bound;
+}
 
 namespace {
 
@@ -227,6 +333,11 @@ std::vector<std::uint32_t> Vocabulary::encode(const cv::Mat& descriptors) const 
 
 void Vocabulary::nearest_words(const cv::Mat& queries, int k, int checks, std::vector<std::uint32_t>& words,
                                std::vector<float>& distances) const {
+  nearest_words(queries, k, checks, words, distances, WordSearch::Flann);
+}
+
+void Vocabulary::nearest_words(const cv::Mat& queries, int k, int checks, std::vector<std::uint32_t>& words,
+                               std::vector<float>& distances, WordSearch method) const {
   CHANGEDET_CHECK(!empty(), "Vocabulary::nearest_words: the vocabulary is empty");
   CHANGEDET_CHECK(queries.type() == CV_32F && queries.cols == dimension(),
                   "Vocabulary::nearest_words: N x " << dimension() << " CV_32F queries expected, got "
@@ -250,6 +361,22 @@ void Vocabulary::nearest_words(const cv::Mat& queries, int k, int checks, std::v
         distances[i * k + j] = std::sqrt(std::max(0.f, all[j].first));
       }
     }
+    return;
+  }
+  if (method == WordSearch::VocabularyTree) {
+    // Query rows are independent: split them over the threads (nested calls run inline).
+    cv::parallel_for_(cv::Range(0, static_cast<int>(n)), [&](const cv::Range& r) {
+      std::vector<std::pair<float, std::int32_t>> best, queue;
+      best.reserve(static_cast<std::size_t>(k) + 1);
+      for (int i = r.start; i < r.end; ++i) {
+        impl_->tree_knn(q.ptr<float>(i), k, checks, best, queue);
+        for (int j = 0; j < k; ++j) {
+          // best holds k words: the vocabulary has more than kExactNearestWordsBelow >= k.
+          words[static_cast<std::size_t>(i) * k + j] = static_cast<std::uint32_t>(best[j].second);
+          distances[static_cast<std::size_t>(i) * k + j] = std::sqrt(std::max(0.f, best[j].first));
+        }
+      }
+    });
     return;
   }
   std::call_once(impl_->flann_once, [this] {

@@ -1,6 +1,10 @@
 // BoLCF vocabulary (hierarchical k-means) and the NBNN index (exact and fast search).
+#include <limits>
+#include <map>
 #include <random>
 #include <thread>
+
+#include <opencv2/core/hal/hal.hpp>
 
 #include "changedet/bolcf.hpp"
 #include "test_util.hpp"
@@ -162,6 +166,126 @@ TEST_CASE("Vocabulary: nearest_words agrees with brute force") {
   }
   CHECK(exact_first >= 48);
   REQUIRE_THROWS_AS(v.nearest_words(cv::Mat(2, 3, CV_32F, cv::Scalar(0)), 5, 32, w, d), std::invalid_argument);
+}
+
+TEST_CASE("Vocabulary: the vocabulary-tree word search agrees with brute force") {
+  const cv::Mat train = blobs(6000, 16, 3000, 0.05f, 5);
+  VocabularyOptions o;
+  o.words = 2500;
+  const Vocabulary v = Vocabulary::train(train, o);
+  REQUIRE(v.size() > Vocabulary::kExactNearestWordsBelow);
+  const cv::Mat q = blobs(50, 16, 3000, 0.05f, 99);
+  const int k = 8;
+  std::map<int, int> exact_at;  // checks -> queries whose first word is the exact 1-NN
+  for (int checks : {1, 512}) {
+    std::vector<std::uint32_t> w;
+    std::vector<float> d;
+    v.nearest_words(q, k, checks, w, d, WordSearch::VocabularyTree);
+    REQUIRE(w.size() == static_cast<std::size_t>(q.rows * k));  // k words even with 1 check
+    int exact_first = 0;
+    for (int i = 0; i < q.rows; ++i) {
+      double best = 1e300;
+      int arg = -1;
+      for (int j = 0; j < v.size(); ++j) {
+        const double dd = cv::norm(q.row(i), v.exemplars().row(j));
+        if (dd < best) best = dd, arg = j;
+      }
+      exact_first += static_cast<int>(w[i * k]) == arg;
+      for (int j = 0; j < k; ++j) {
+        // Distances of the words returned are exact, ascending, words distinct.
+        CHECK(d[i * k + j] == Approx(cv::norm(q.row(i), v.exemplars().row(static_cast<int>(w[i * k + j])))).epsilon(1e-4));
+        if (j > 0) {
+          CHECK(d[i * k + j] >= d[i * k + j - 1]);
+          CHECK(w[i * k + j] != w[i * k + j - 1]);
+        }
+      }
+    }
+    exact_at[checks] = exact_first;
+  }
+  INFO("exact 1-NN for " << exact_at[1] << " of 50 with 1 check (one descent), " << exact_at[512] << " with 512");
+  CHECK(exact_at[512] >= 48);
+  CHECK(exact_at[1] < exact_at[512]);  // the search effort is what finds them
+  std::vector<std::uint32_t> w;
+  std::vector<float> d;
+  REQUIRE_THROWS_AS(v.nearest_words(cv::Mat(2, 3, CV_32F, cv::Scalar(0)), 5, 32, w, d, WordSearch::VocabularyTree),
+                    std::invalid_argument);
+  QueryOptions qo;
+  qo.tree_checks = 0;
+  REQUIRE_THROWS_WITH(qo.check(), Catch::Contains("tree_checks"));
+}
+
+TEST_CASE("BolcfIndex: the bound-pruned exact distance equals the brute-force one bit for bit") {
+  // 128-D like the default features, so the projected lower bounds are used.
+  const int dim = 128;
+  const cv::Mat train = blobs(6000, dim, 600, 0.05f, 21);
+  VocabularyOptions vo;
+  vo.words = 3000;
+  auto v = std::make_shared<const Vocabulary>(Vocabulary::train(train, vo));
+  const Vocabulary::BoundProjection& bp = v->bound_projection();
+  REQUIRE(bp.basis.rows == Vocabulary::kBoundDims);
+  REQUIRE(bp.projected.rows == v->size());
+  // The basis is orthonormal, so projected distances never exceed full ones.
+  cv::Mat gram = bp.basis * bp.basis.t();
+  CHECK(cv::norm(gram, cv::Mat::eye(gram.size(), CV_32F), cv::NORM_INF) < 1e-5);
+  BolcfIndex idx(v);
+  std::mt19937 rng(4);
+  for (int i = 0; i < 40; ++i) {
+    std::vector<std::uint32_t> c(169);
+    for (auto& x : c) x = rng() % v->size();
+    idx.add(i, c);
+  }
+  const cv::Mat q = blobs(169, dim, 600, 0.05f, 77);
+  const cv::Mat& ex = v->exemplars();
+  for (int i = 0; i < 40; ++i) {
+    double plain = 0;
+    for (int f = 0; f < q.rows; ++f) {
+      float best = std::numeric_limits<float>::max();
+      for (auto w : idx.codes(static_cast<std::size_t>(i)))
+        best = std::min(best, cv::hal::normL2Sqr_(q.ptr<float>(f), ex.ptr<float>(static_cast<int>(w)), dim));
+      plain += std::sqrt(static_cast<double>(best));
+    }
+    REQUIRE(idx.distance(q, i) == plain);
+  }
+}
+
+TEST_CASE("BolcfIndex: fast search with the vocabulary-tree word search finds the exact top-R") {
+  const int dim = 128;
+  cv::Mat centres;
+  const cv::Mat train = blobs(9000, dim, 3000, 0.03f, 13, &centres);
+  VocabularyOptions vo;
+  vo.words = 3000;
+  auto v = std::make_shared<const Vocabulary>(Vocabulary::train(train, vo));
+  REQUIRE(v->size() > Vocabulary::kExactNearestWordsBelow);
+  BolcfIndex idx(v);
+  cv::RNG rng(17);
+  const int per_image = 60;
+  auto view = [&](int place) {  // image `place` sees blobs place*5 .. place*5 + per_image
+    cv::Mat d(per_image, dim, CV_32F);
+    for (int j = 0; j < per_image; ++j) {
+      cv::Mat noise(1, dim, CV_32F);
+      rng.fill(noise, cv::RNG::NORMAL, 0, 0.03);
+      d.row(j) = centres.row((place * 5 + j) % 3000) + noise;
+    }
+    return d;
+  };
+  for (int i = 0; i < 300; ++i) idx.add_descriptors(i, view(i));
+  double recall = 0;
+  for (int t = 0; t < 10; ++t) {
+    const int place = 13 + 29 * t;
+    const cv::Mat q = view(place);
+    QueryOptions exact;
+    exact.exact = true;
+    const auto ref = idx.query(q, exact);
+    QueryStats st;
+    const auto fast = idx.query(q, QueryOptions{}, &st);  // defaults: the tree search
+    REQUIRE(fast.size() == 10);
+    CHECK(fast[0].frame == ref[0].frame);
+    CHECK(st.reranked <= 50);
+    for (const auto& r : fast) CHECK(r.distance == idx.distance(q, r.frame));  // exact distances
+    recall += BolcfIndex::recall(ref, fast) / 10;
+  }
+  INFO("recall of the exact top-10: " << recall);
+  CHECK(recall >= 0.9);
 }
 
 TEST_CASE("BolcfIndex: exact NBNN equals the definition; fast search finds the exact top-R") {

@@ -64,6 +64,32 @@ def test_index_from_numpy_descriptors_exact_and_fast(tmp_path):
     assert words.shape == (4, 3) and np.all(np.diff(dists, axis=1) >= 0)
 
 
+def test_word_search_methods_agree_with_brute_force():
+    _, noisy = places(n_places=80, per_image=60, dim=32, seed=3)
+    train = np.concatenate([noisy(p) for p in range(80)])
+    vocab, _ = cd.Vocabulary.train(train, cd.VocabularyOptions(words=4000))
+    assert len(vocab) > 2048  # above this the nearest words are approximate
+    q = noisy(5)[:20]
+    true = np.argmin(((q[:, None, :] - vocab.exemplars[None]) ** 2).sum(-1), axis=1)
+    for method in (cd.WordSearch.VOCABULARY_TREE, cd.WordSearch.FLANN):
+        words, dists = vocab.nearest_words(q, 4, 512, method)
+        assert words.shape == (20, 4) and (words[:, 0] == true).mean() >= 0.9, method
+        assert np.all(np.diff(dists, axis=1) >= 0)
+    index = cd.BolcfIndex(vocab)
+    for p in range(80):
+        index.add_descriptors(p, noisy(p))
+    q = noisy(40)
+    exact = index.query(q, top_r=5, exact=True)
+    assert exact[0].frame == 40
+    for method in (cd.WordSearch.VOCABULARY_TREE, cd.WordSearch.FLANN):
+        fast = index.query(q, options=cd.QueryOptions(top_r=5, word_search=method))
+        assert fast[0].frame == 40 and fast[0].distance == exact[0].distance
+    o = cd.QueryOptions()
+    assert o.word_search == cd.WordSearch.VOCABULARY_TREE and o.tree_checks == 512 and o.knn_words == 128
+    with pytest.raises(ValueError, match="tree_checks"):
+        cd.QueryOptions(tree_checks=0).check()
+
+
 def test_bad_input_raises_value_error():
     _, noisy = places(n_places=3)
     vocab, _ = cd.Vocabulary.train(np.concatenate([noisy(p) for p in range(3)]), cd.VocabularyOptions(words=100))
