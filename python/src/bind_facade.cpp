@@ -191,7 +191,15 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def(py::init<>())
       .def_readwrite("radius_m", &EvaluationOptions::radius_m)
       .def_readwrite("max_tasks", &EvaluationOptions::max_tasks)
-      .def_readwrite("sweep_r", &EvaluationOptions::sweep_r);
+      .def_readwrite("sweep_r", &EvaluationOptions::sweep_r, "also report IAIR for these R (key iair_vs_r)")
+      .def_readwrite("sweep_bits", &EvaluationOptions::sweep_bits,
+                     "also report IAIR with/without the prior for these B, 16..256 (key iair_vs_bits); the "
+                     "references' SBoW features are re-extracted from the map's images once")
+      .def_readwrite("sweep_keyframe_step", &EvaluationOptions::sweep_keyframe_step,
+                     "also report the motion-prior effect with references every STEP-th frame (key "
+                     "prior_effect_vs_keyframe_step); features of non-keyframes are extracted on demand")
+      .def_readwrite("map_sequence", &EvaluationOptions::map_sequence,
+                     "folder of the map's frame images for those two sweeps ('' = the dataset folder)");
 
   m.def(
       "evaluate",

@@ -91,11 +91,20 @@ def test_pipeline_end_to_end(cli, tmp_path):
     assert {"localize", "extract", "score"} <= set(det["ms"])
     assert overlay.stat().st_size > 1000
 
-    r = run(cli, "evaluate", "--dataset", str(data), "--map", str(m), "--json", "-", "--sweep-r", "1,5")
+    r = run(cli, "evaluate", "--dataset", str(data), "--map", str(m), "--json", "-", "--sweep-r", "1,5",
+            "--sweep-bits", "32,128", "--sweep-keyframe-step", "5,10", "--max-tasks", "6")
     assert r.returncode == 0, r.stderr
     ev = json.loads(r.stdout)
-    for key in ("tasks", "boxes", "iair", "iair_without_motion_prior", "motion_prior_better_share"):
+    for key in ("tasks", "boxes", "iair", "iair_without_motion_prior", "motion_prior_better_share",
+                "iair_vs_r", "iair_vs_bits", "prior_effect_vs_keyframe_step"):
         assert key in ev
+    assert [row["B"] for row in ev["iair_vs_bits"]] == [32, 128]
+    assert {"B", "iair", "iair_without_motion_prior"} <= set(ev["iair_vs_bits"][0])
+    assert ev["iair_vs_bits"][1]["iair"] == ev["iair"]  # the map's own B
+    assert [row["step"] for row in ev["prior_effect_vs_keyframe_step"]] == [5, 10]
+    assert {"step", "better_share", "better", "worse", "equal", "iair", "iair_without_motion_prior"} <= set(
+        ev["prior_effect_vs_keyframe_step"][0])
+    assert ev["prior_effect_vs_keyframe_step"][1]["iair"] == ev["iair"]  # the map's own step
     assert set(ev["localization"]) >= {"top1", "top2", "top5", "top10"}
     assert set(ev["ms_per_query"]) >= {"localize", "extract", "score"}
 
@@ -106,6 +115,8 @@ def test_pipeline_end_to_end(cli, tmp_path):
     assert r.returncode == 2
     r = run(cli, "evaluate", "--dataset", str(data), "--sweep-r", "0,x")
     assert r.returncode == 2
+    r = run(cli, "evaluate", "--dataset", str(data), "--map", str(m), "--sweep-bits", "8")
+    assert r.returncode == 2 and "--sweep-bits" in r.stderr
     for bad in ("R=0", "Q=1", "B=abc", "R"):
         r = run(cli, "map", "build", "--sequence", str(data), "--out", str(tmp_path / "x.map"), "--set", bad)
         assert r.returncode == 2 and "--set" in r.stderr, bad

@@ -95,6 +95,34 @@ def test_save_load_and_evaluate(loop, detector, tmp_path):
         cd.ChangeDetector().detect(np.zeros((10, 10), dtype=np.uint8))
 
 
+def test_evaluate_sweeps_bits_and_keyframe_step(loop, detector):
+    opts = cd.EvaluationOptions()
+    opts.max_tasks = 8
+    opts.sweep_bits = [32, 128]
+    opts.sweep_keyframe_step = [5, 10]
+    assert opts.sweep_bits == [32, 128] and opts.map_sequence == ""
+    rep = cd.evaluate(detector, str(loop), options=opts)
+    bits = {row["B"]: row for row in rep["iair_vs_bits"]}
+    assert set(bits) == {32, 128}
+    # The references' features are re-extracted from the images: at the map's own B (128)
+    # they reproduce the main result exactly; 32 bits rank differently.
+    assert bits[128]["iair"] == rep["iair"]
+    assert bits[128]["iair_without_motion_prior"] == rep["iair_without_motion_prior"]
+    assert bits[32]["iair_without_motion_prior"] != bits[128]["iair_without_motion_prior"]
+    steps = {row["step"]: row for row in rep["prior_effect_vs_keyframe_step"]}
+    assert set(steps) == {5, 10}
+    for key in ("better_share", "better", "worse", "equal", "iair", "iair_without_motion_prior"):
+        assert key in steps[5]
+    # The map's keyframes are every 10th frame: step 10 is the main result.
+    assert steps[10]["iair"] == rep["iair"]
+    assert steps[10]["better"] == rep["motion_prior_effect"]["better"]
+    assert steps[5]["references_per_task"] >= steps[10]["references_per_task"]
+    assert rep["sweep_features"]["frames_extracted"] > 0
+    opts.sweep_bits = [8]
+    with pytest.raises(ValueError, match="got 8"):
+        cd.evaluate(detector, str(loop), options=opts)
+
+
 def test_options_from_yaml(tmp_path):
     f = tmp_path / "o.yaml"
     f.write_text("%YAML:1.0\n---\nR: 5\nB: 64\nTm: 12.5\n")
