@@ -29,26 +29,39 @@ py::dict frame_to_python(const sim::RenderedFrame& f) {
 CHANGEDET_PYTHON_BINDINGS(10, sim) {
   py::module_ s = m.def_submodule("sim", "Ground-truthed street-scene simulator (see docs/sim.md).");
 
-  py::class_<sim::Lighting>(s, "Lighting", "Lighting of one traversal (or one lap in loop mode).")
+  py::class_<sim::Lighting>(s, "Lighting", "Lighting of one traversal (or one lap in loop mode; laps blend).")
       .def(py::init<>())
-      .def(py::init([](double gain, double gamma, double az, double el, double ambient) {
+      .def(py::init([](double gain, double gamma, double az, double el, double ambient, bool shadows) {
              sim::Lighting l;
              l.gain = gain;
              l.gamma = gamma;
              l.sun_azimuth_deg = az;
              l.sun_elevation_deg = el;
              l.ambient = ambient;
+             l.shadows = shadows;
              l.check();
              return l;
            }),
            py::arg("gain") = 1.0, py::arg("gamma") = 1.0, py::arg("sun_azimuth_deg") = 35.0,
-           py::arg("sun_elevation_deg") = 40.0, py::arg("ambient") = 0.6)
-      .def_readwrite("gain", &sim::Lighting::gain)
-      .def_readwrite("gamma", &sim::Lighting::gamma)
-      .def_readwrite("sun_azimuth_deg", &sim::Lighting::sun_azimuth_deg)
-      .def_readwrite("sun_elevation_deg", &sim::Lighting::sun_elevation_deg)
-      .def_readwrite("ambient", &sim::Lighting::ambient)
-      .def("check", &sim::Lighting::check);
+           py::arg("sun_elevation_deg") = 40.0, py::arg("ambient") = 0.6, py::arg("shadows") = false)
+      .def_readwrite("gain", &sim::Lighting::gain, "multiplies the radiance before the tone curve")
+      .def_readwrite("gamma", &sim::Lighting::gamma, "output = 255 * (v / 255) ** (1 / gamma)")
+      .def_readwrite("sun_azimuth_deg", &sim::Lighting::sun_azimuth_deg, "sun heading in the ground plane (0 = world +z, 90 = +x)")
+      .def_readwrite("sun_elevation_deg", &sim::Lighting::sun_elevation_deg, "sun elevation above the horizon, 0..90")
+      .def_readwrite("ambient", &sim::Lighting::ambient, "share of the light that is not direct sun, 0..1 (all a shadowed point gets)")
+      .def_readwrite("shadows", &sim::Lighting::shadows,
+                     "cast sun shadows from every solid (buildings, walls, poles, signs, trees, kerbs, cars, "
+                     "pedestrians) onto every surface, with soft edges; ground truth does not change")
+      .def("check", &sim::Lighting::check)
+      .def("__repr__", [](const sim::Lighting& l) {
+        return "Lighting(gain=" + std::to_string(l.gain) + ", gamma=" + std::to_string(l.gamma) +
+               ", sun_azimuth_deg=" + std::to_string(l.sun_azimuth_deg) + ", sun_elevation_deg=" +
+               std::to_string(l.sun_elevation_deg) + ", ambient=" + std::to_string(l.ambient) +
+               ", shadows=" + (l.shadows ? "True" : "False") + ")";
+      });
+  s.def("default_lighting", &sim::default_lighting,
+        "The built-in lighting cycle used when Options.lighting is empty: clear day (shadows), overcast (no "
+        "shadows), noon (shadows), evening (low sun, shadows). Pair mode uses the first two.");
 
   py::class_<sim::Options>(s, "Options", "Simulator options; defaults: 1024x768, fx = fy = 795, 20 Hz, 9 m/s, loop mode.")
       .def(py::init<>())
@@ -70,7 +83,9 @@ CHANGEDET_PYTHON_BINDINGS(10, sim) {
       .def_readwrite("roll_jitter_deg", &sim::Options::roll_jitter_deg)
       .def_readwrite("lateral_jitter", &sim::Options::lateral_jitter)
       .def_readwrite("noise_sigma", &sim::Options::noise_sigma)
-      .def_readwrite("lighting", &sim::Options::lighting)
+      .def_readwrite("lighting", &sim::Options::lighting,
+                     "list of Lighting per traversal (pair) or per lap (loop, cyclic); empty = default_lighting(). "
+                     "Assign a whole list: o.lighting = [l0, l1]")
       .def_readwrite("parked_cars", &sim::Options::parked_cars)
       .def_readwrite("parked_presence", &sim::Options::parked_presence)
       .def_readwrite("moving_cars", &sim::Options::moving_cars)

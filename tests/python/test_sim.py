@@ -94,6 +94,25 @@ def test_bad_input_raises_value_error():
         sim.Lighting(gamma=0)
 
 
+def test_shadows_darken_without_changing_ground_truth():
+    l = sim.Lighting(shadows=True)
+    assert l.shadows and "shadows=True" in repr(l)
+    assert [x.shadows for x in sim.default_lighting()] == [True, False, True, True]  # overcast: none
+    o = small(frames=12, w=160, h=120)
+    o.noise_sigma = 0
+    o.lighting = [sim.Lighting(shadows=False)]
+    a = sim.Simulator(o).render(0, 10)
+    o.lighting = [l]
+    s = sim.Simulator(o)
+    assert s.lighting(0, 10).shadows
+    b = s.render(0, 10)
+    for key in ("depth", "object_ids", "surface_ids"):
+        assert np.array_equal(a[key], b[key])
+    ia, ib = a["image"].astype(int), b["image"].astype(int)
+    assert (ib <= ia).all()  # shadows only take light away
+    assert ((ib.sum(axis=2) < ia.sum(axis=2) - 20).mean()) > 0.05
+
+
 def test_cli_simulate(cli, tmp_path):
     out = tmp_path / "town"
     r = subprocess.run([cli, "simulate", "--out", str(out), "--frames", "6", "--size", "160x120", "--json", "-"],
@@ -106,3 +125,9 @@ def test_cli_simulate(cli, tmp_path):
     assert float(calib[0]) == pytest.approx(795.0 * 160 / 1024)
     r = subprocess.run([cli, "simulate", "--out", str(out), "--size", "12x9"], capture_output=True, text=True)
     assert r.returncode == 2 and "--size" in r.stderr
+    r = subprocess.run([cli, "simulate", "--out", str(out), "--frames", "2", "--size", "160x120", "--shadows", "off",
+                        "--json", "-"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["shadows"] == "off"
+    r = subprocess.run([cli, "simulate", "--out", str(out), "--shadows", "maybe"], capture_output=True, text=True)
+    assert r.returncode == 2 and "--shadows" in r.stderr and len(r.stderr.strip().splitlines()) == 1
