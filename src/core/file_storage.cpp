@@ -71,6 +71,10 @@ cv::FileStorage open_file_storage(const std::string& path, const std::string& wh
     fs.open(text, cv::FileStorage::READ | cv::FileStorage::MEMORY);
   } catch (const cv::Exception& e) {
     throw IoError(path + ": cannot parse " + what + ": " + e.what());
+  } catch (const std::exception& e) {
+    // OpenCV 4.6's YAML parser lets std::length_error out on an empty key in a nested
+    // mapping (fuzz_options finding).
+    throw IoError(path + ": cannot parse " + what + " (OpenCV's parser failed: " + e.what() + ")");
   }
   CHANGEDET_IO_CHECK(fs.isOpened(), path << ": cannot parse " << what);
   return fs;
