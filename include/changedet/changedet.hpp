@@ -11,6 +11,8 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cerrno>
+#include <cstdlib>
 #include <exception>
 #include <mutex>
 #include <chrono>
@@ -127,9 +129,19 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
   else if (key == "keyframe_step") o.egomotion.keyframe_step = integer();
   else if (key == "bolcf_image_width") o.bolcf.features.image_width = integer();
   else if (key == "projection_seed") {
-    const double v = number();
-    CHANGEDET_CHECK(v >= 0 && std::floor(v) == v, "option 'projection_seed': expected a non-negative integer");
-    o.projection_seed = static_cast<std::uint64_t>(v);
+    // Digits are read exactly (all 64 bits); other numbers ("1e6") as a double below 2^64
+    // (fuzz_options finding: 1e20 was cast to uint64, undefined behaviour).
+    if (!value.empty() && value.find_first_not_of("0123456789") == std::string::npos) {
+      errno = 0;
+      const unsigned long long v = std::strtoull(value.c_str(), nullptr, 10);
+      CHANGEDET_CHECK(errno != ERANGE, "option 'projection_seed': " << value << " does not fit 64 bits");
+      o.projection_seed = v;
+    } else {
+      const double v = number();
+      CHANGEDET_CHECK(v >= 0 && std::floor(v) == v && v < 18446744073709551616.0,
+                      "option 'projection_seed': expected an integer in [0, 2^64), got '" << value << "'");
+      o.projection_seed = static_cast<std::uint64_t>(v);
+    }
   } else if (key == "motion_prior") o.learn_motion_prior = o.scorer.use_motion_prior = flag();
   else if (key == "skip_prior_on_anomaly_keyframes") o.scorer.skip_prior_on_anomaly_keyframes = flag();
   else if (key == "keyframe_mode") {

@@ -40,6 +40,12 @@ void LocalFeatureOptions::check() const {
                     "LocalFeatureOptions.input_height: " << input_height << " not in 1..8192");
     CHANGEDET_CHECK(std::isfinite(scale) && scale != 0, "LocalFeatureOptions.scale: " << scale);
   }
+  // A map stores every field as JSON, which has no NaN: a non-finite mean, scale or patch
+  // scale of either type would make the map unloadable (fuzz_options finding).
+  for (int i = 0; i < 4; ++i)
+    CHANGEDET_CHECK(std::isfinite(mean[i]), "LocalFeatureOptions.mean: value " << i << " is " << mean[i]);
+  CHANGEDET_CHECK(std::isfinite(scale), "LocalFeatureOptions.scale: " << scale);
+  for (double s : patch_scales) CHANGEDET_CHECK(std::isfinite(s), "LocalFeatureOptions.patch_scales: " << s);
 }
 
 Json LocalFeatureOptions::to_json() const {
