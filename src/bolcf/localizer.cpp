@@ -90,8 +90,12 @@ BolcfOptions BolcfOptions::from_config_file(const std::string& path) {
     else if (key == "branching") o.vocabulary.branching = static_cast<int>(v.as_int());
     else if (key == "iterations") o.vocabulary.iterations = static_cast<int>(v.as_int());
     else if (key == "max_node_samples") o.vocabulary.max_node_samples = static_cast<int>(v.as_int());
-    else if (key == "max_train_descriptors") o.vocabulary.max_train_descriptors = static_cast<std::size_t>(v.as_int());
-    else if (key == "seed") o.vocabulary.seed = static_cast<std::uint64_t>(v.as_int());
+    else if (key == "max_train_descriptors" || key == "seed") {
+      // Negative numbers used to wrap around to huge unsigned values.
+      CHANGEDET_CHECK(v.as_int() >= 0, path << ": bolcf option '" << key << "' must be >= 0, got " << v.as_int());
+      if (key == "seed") o.vocabulary.seed = static_cast<std::uint64_t>(v.as_int());
+      else o.vocabulary.max_train_descriptors = static_cast<std::size_t>(v.as_int());
+    }
     else if (features.contains(key)) features[key] = v;
     else CHANGEDET_CHECK(false, path << ": unknown bolcf option '" << key << "'");
   }

@@ -1,6 +1,7 @@
 // Unit tests for what the fuzz targets of tests/fuzz found (docs/reliability_fuzzing.md).
 // Each finding's input is also kept under tests/fuzz/regressions/<target>/ and replayed by
 // the "fuzz-replay: <target>" tests.
+#include <cmath>
 #include <fstream>
 
 #include "changedet/changedet.hpp"
@@ -44,4 +45,49 @@ TEST_CASE("YAML files with a second document are refused before OpenCV's parser 
   REQUIRE_THROWS_WITH(open_file_storage(dir + "/nul.yaml", "options file"), Catch::Contains("NUL"));
   REQUIRE_THROWS_WITH(open_file_storage(dir + "/ok.yaml", "options file", 10), Catch::Contains("larger than 10"));
   REQUIRE_THROWS_AS(open_file_storage(dir + "/absent.yaml", "options file"), IoError);
+}
+
+TEST_CASE("an empty key in a nested YAML mapping is an IoError, not OpenCV's std::length_error", "[fuzz]") {
+  // Found by fuzz_options: OpenCV 4.6's YAML parser throws std::length_error here.
+  const std::string dir = test::temp_dir("fuzz_findings_empty_key");
+  std::ofstream(dir + "/o.yaml") << "%YAML:1.0\n---\nbolcf:\n   grid_cols: 9\n   : 9\n";
+  REQUIRE_THROWS_WITH(read_options_file(dir + "/o.yaml"), Catch::Contains("o.yaml") && Catch::Contains("cannot parse"));
+  REQUIRE_THROWS_AS(BolcfOptions::from_config_file(dir + "/o.yaml"), IoError);
+}
+
+TEST_CASE("projection_seed takes every 64-bit integer and refuses larger ones", "[fuzz]") {
+  // 1e20 was cast to uint64 (undefined behaviour, UBSan in the fuzz_options target).
+  ChangeDetectorOptions o;
+  set_option(o, "projection_seed", "18446744073709551615");
+  REQUIRE(o.projection_seed == 18446744073709551615ull);
+  set_option(o, "projection_seed", "1e6");
+  REQUIRE(o.projection_seed == 1000000u);
+  for (const char* bad : {"1e20", "18446744073709551616", "12.5", "-3", "nan"}) {
+    INFO(bad);
+    REQUIRE_THROWS_AS(set_option(o, "projection_seed", bad), std::invalid_argument);
+  }
+}
+
+TEST_CASE("local feature options refuse non-finite numbers a map could not store", "[fuzz]") {
+  // A NaN mean from a YAML '.nan' was accepted; the map's JSON then held null and the map
+  // could not be loaded.
+  const std::string dir = test::temp_dir("fuzz_findings_nan_mean");
+  std::ofstream(dir + "/o.yaml") << "%YAML:1.0\n---\nbolcf:\n   mean: [ .nan, 1 ]\n";
+  REQUIRE_THROWS_WITH(read_options_file(dir + "/o.yaml"), Catch::Contains("mean"));
+  LocalFeatureOptions f;
+  f.scale = INFINITY;  // not used by the dense extractor, still stored in maps
+  REQUIRE_THROWS_WITH(f.check(), Catch::Contains("scale"));
+  f = LocalFeatureOptions();
+  f.type = "dnn";
+  f.model = "m.onnx";
+  f.patch_scales = {NAN};
+  REQUIRE_THROWS_WITH(f.check(), Catch::Contains("patch_scales"));
+}
+
+TEST_CASE("negative bolcf seed and max_train_descriptors are refused, not wrapped", "[fuzz]") {
+  const std::string dir = test::temp_dir("fuzz_findings_negative");
+  std::ofstream(dir + "/a.yaml") << "%YAML:1.0\n---\nbolcf:\n   seed: -1\n";
+  std::ofstream(dir + "/b.yaml") << "%YAML:1.0\n---\nbolcf:\n   max_train_descriptors: -5\n";
+  REQUIRE_THROWS_WITH(BolcfOptions::from_config_file(dir + "/a.yaml"), Catch::Contains("seed"));
+  REQUIRE_THROWS_WITH(read_options_file(dir + "/b.yaml"), Catch::Contains("max_train_descriptors"));
 }
