@@ -10,14 +10,22 @@
 namespace changedet {
 namespace {
 
-// OpenCV 4.6's YAML parser (persistence_yml.cpp, parse()) spins forever when, after the
-// first document has ended (a '...' line, or a '---' line less indented than it), a line
-// starts with '-'. Our files hold one document: after a line that ends it, only blank and
-// comment lines may follow.
-void check_single_yaml_document(const std::string& text, const std::string& where) {
+// OpenCV 4.6's YAML parser (persistence_yml.cpp, parse()) spins forever when its first
+// document ends before the end of the text and a line starting with '-' follows: after the
+// first document it skips three characters, whatever they are, and then finds no way past
+// the '-'. A document ends early at a '...' line, and at any line less indented than its top
+// level (fuzz_options found both, e.g. " -R" then ")--" then "- 2"). We accept the layout
+// OpenCV writes, which cannot end early: the top level starts in column 0 as a block mapping
+// or list (not '{' or '[', not on the '---' line); at most one '---', before it; after a
+// '...' only blank and comment lines.
+void check_yaml_layout(const std::string& text, const std::string& where) {
   bool content = false, started = false, ended = false;
   std::size_t pos = 0;
   int lineno = 0;
+  const auto fail = [&](const char* what) {
+    throw IoError(where + ":" + std::to_string(lineno) + ": " + what +
+                  " (only one YAML document, its top level a block mapping in column 0)");
+  };
   while (pos < text.size()) {
     std::size_t end = text.find('\n', pos);
     if (end == std::string::npos) end = text.size();
@@ -27,21 +35,20 @@ void check_single_yaml_document(const std::string& text, const std::string& wher
     const bool blank = b == end || text[b] == '#';
     const bool directive = b == pos && b < end && text[b] == '%' && !content && !started;
     if (!blank && !directive) {
-      CHANGEDET_IO_CHECK(!ended, where << ":" << lineno
-                                       << ": only one YAML document is supported (content after the end of the first)");
+      if (ended) fail("content after the end of the document");
+      const bool dashes = text.compare(b, 3, "---") == 0;
       if (text.compare(b, 3, "...") == 0) {
         ended = true;
-      } else if (text.compare(b, 3, "---") == 0) {
-        if (content || started) {
-          ended = true;
-        } else {
-          started = true;
-          // "--- value" opens the document with content on the same line.
-          std::size_t r = b + 3;
-          while (r < end && (text[r] == ' ' || text[r] == '\t' || text[r] == '\r')) ++r;
-          content = r < end && text[r] != '#';
-        }
-      } else {
+      } else if (dashes && !content && !started) {
+        started = true;
+        std::size_t r = b + 3;
+        while (r < end && (text[r] == ' ' || text[r] == '\t' || text[r] == '\r')) ++r;
+        if (r < end && text[r] != '#') fail("content on the '---' line");
+      } else if (dashes && (content || started) && b == pos) {
+        fail("a second document");
+      } else if (!content) {
+        if (b != pos) fail("the top level is indented");
+        if (text[b] == '{' || text[b] == '[') fail("the top level is a flow collection");
         content = true;
       }
     }
@@ -65,7 +72,7 @@ cv::FileStorage open_file_storage(const std::string& path, const std::string& wh
   std::size_t start = text.compare(0, 3, "\xEF\xBB\xBF") == 0 ? 3 : 0;  // UTF-8 byte order mark
   while (start < text.size() && (text[start] == ' ' || text[start] == '\t' || text[start] == '\r' || text[start] == '\n'))
     ++start;
-  if (text.compare(start, 5, "%YAML") == 0) check_single_yaml_document(text, path);
+  if (text.compare(start, 5, "%YAML") == 0) check_yaml_layout(text, path);
   cv::FileStorage fs;
   try {
     fs.open(text, cv::FileStorage::READ | cv::FileStorage::MEMORY);

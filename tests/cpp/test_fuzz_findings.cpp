@@ -30,8 +30,11 @@ TEST_CASE("YAML files with a second document are refused before OpenCV's parser 
   const std::string dir = test::temp_dir("fuzz_findings_yaml");
   std::ofstream(dir + "/hang1.yaml") << "%YAML:1.0\n -R\n---\n- 5\n";
   std::ofstream(dir + "/hang2.yaml") << "%YAML:1.0\nR: 5\n...\n- 5\n";
+  std::ofstream(dir + "/hang3.yaml") << "%YAML:1.0\n -R\n)--\n- 2\n";  // any 3 characters end it
+  std::ofstream(dir + "/hang4.yaml") << "%YAML 1.0\nbolcf:\n  a: 1\n...\n- 5\n";
   std::ofstream(dir + "/two_docs.yaml") << "%YAML:1.0\n---\nR: 5\n---\nK: 4\n";
-  for (const char* f : {"/hang1.yaml", "/hang2.yaml", "/two_docs.yaml"}) {
+  std::ofstream(dir + "/flow.yaml") << "%YAML:1.0\n--- {R: 5}\n- 5\n";
+  for (const char* f : {"/hang1.yaml", "/hang2.yaml", "/hang3.yaml", "/hang4.yaml", "/two_docs.yaml", "/flow.yaml"}) {
     INFO(f);
     REQUIRE_THROWS_WITH(read_options_file(dir + f), Catch::Contains(f + 1) && Catch::Contains("one YAML document"));
     REQUIRE_THROWS_AS(BolcfOptions::from_config_file(dir + f), IoError);
