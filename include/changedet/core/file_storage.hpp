@@ -13,9 +13,10 @@ namespace changedet {
 
 /// Opens `path` for reading as a cv::FileStorage. `what` names the file's role in errors
 /// ("options file"). Rejected with IoError: a missing or unreadable file, more than
-/// `max_bytes`, NUL bytes, a YAML text with more than one document (OpenCV 4.6 loops forever
-/// on some: a '-' line after a '...' or '---' that ends the first document), and anything
-/// cv::FileStorage cannot parse.
+/// `max_bytes`, NUL bytes, a YAML text in another layout than the one OpenCV writes (one
+/// document whose top level is a block mapping or list in column 0; OpenCV 4.6's parser
+/// loops forever on some others), and anything cv::FileStorage cannot parse (including
+/// non-OpenCV exceptions its parser lets out). JSON and XML texts go to OpenCV unchecked.
 cv::FileStorage open_file_storage(const std::string& path, const std::string& what,
                                   std::size_t max_bytes = std::size_t(1) << 20);
 
