@@ -7,6 +7,7 @@
 #include <filesystem>
 #include <fstream>
 #include <set>
+#include <thread>
 
 #include <opencv2/calib3d.hpp>
 #include <opencv2/features2d.hpp>
@@ -584,6 +585,19 @@ TEST_CASE("cast shadows do not change the ground truth, are deterministic, and d
     cv::setNumThreads(threads);
     CHECK(cv::norm(b.image, c.image, cv::NORM_INF) == 0);
   }
+}
+
+TEST_CASE("cast shadows: concurrent first renders (the lazily built caster table) agree", "[sim][shadows]") {
+  sim::Options o = small_options(160, 120, 50);
+  o.lighting = {sim::default_lighting()[0], sim::default_lighting()[2]};
+  const sim::Simulator s(o);  // fresh: the first renders race to build the table
+  std::vector<cv::Mat> images(4);
+  std::vector<std::thread> threads;
+  for (int k = 0; k < 4; ++k) threads.emplace_back([&, k] { images[k] = s.render(0, 10 + k % 2).image; });
+  for (auto& t : threads) t.join();
+  CHECK(cv::norm(images[0], images[2], cv::NORM_INF) == 0);
+  CHECK(cv::norm(images[1], images[3], cv::NORM_INF) == 0);
+  CHECK(cv::norm(images[0], s.render(0, 10).image, cv::NORM_INF) == 0);
 }
 
 TEST_CASE("a moving car's shadow falls where the sun rays through its body hit the road, and moves with it", "[sim][shadows]") {
