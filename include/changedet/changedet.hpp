@@ -153,7 +153,7 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
   }
 }
 
-/// Reads options from a YAML (or JSON/XML) file through cv::FileStorage: the keys of
+/// Reads options from a YAML (or JSON; not XML) file through cv::FileStorage: the keys of
 /// set_option, plus a `bolcf` mapping (docs/bolcf.md). Unknown keys are an error (typos
 /// must not pass silently); errors are IoError naming the file.
 inline ChangeDetectorOptions read_options_file(const std::string& path, ChangeDetectorOptions o = {}) {

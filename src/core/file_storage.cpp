@@ -72,6 +72,12 @@ cv::FileStorage open_file_storage(const std::string& path, const std::string& wh
   std::size_t start = text.compare(0, 3, "\xEF\xBB\xBF") == 0 ? 3 : 0;  // UTF-8 byte order mark
   while (start < text.size() && (text[start] == ' ' || text[start] == '\t' || text[start] == '\r' || text[start] == '\n'))
     ++start;
+  // OpenCV 4.6's XML parser dereferences a null pointer on a truncated tag ("<?xml version=",
+  // fuzz_options finding) and reads past its buffer elsewhere (its own FIXIT notes): XML is
+  // not passed to it at all.
+  CHANGEDET_IO_CHECK(text.compare(start, 1, "<") != 0,
+                     path << ": XML " << what << "s are not read (OpenCV's XML parser is not safe on malformed "
+                          << "files); write it as YAML or JSON");
   if (text.compare(start, 5, "%YAML") == 0) check_yaml_layout(text, path);
   cv::FileStorage fs;
   try {

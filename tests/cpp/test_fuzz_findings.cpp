@@ -94,3 +94,19 @@ TEST_CASE("negative bolcf seed and max_train_descriptors are refused, not wrappe
   REQUIRE_THROWS_WITH(BolcfOptions::from_config_file(dir + "/a.yaml"), Catch::Contains("seed"));
   REQUIRE_THROWS_WITH(read_options_file(dir + "/b.yaml"), Catch::Contains("max_train_descriptors"));
 }
+
+TEST_CASE("XML options files are refused before OpenCV's XML parser sees them", "[fuzz]") {
+  // Found by fuzz_options: OpenCV 4.6 dereferences a null pointer on these 14 bytes.
+  const std::string dir = test::temp_dir("fuzz_findings_xml");
+  std::ofstream(dir + "/crash.xml") << "<?xml version=";
+  std::ofstream(dir + "/valid.xml") << "<?xml version=\"1.0\"?>\n<opencv_storage>\n<R>5</R>\n</opencv_storage>\n";
+  for (const char* f : {"/crash.xml", "/valid.xml"}) {
+    INFO(f);
+    REQUIRE_THROWS_WITH(read_options_file(dir + f), Catch::Contains(f + 1) && Catch::Contains("XML"));
+    REQUIRE_THROWS_AS(BolcfOptions::from_config_file(dir + f), IoError);
+  }
+  // JSON stays readable.
+  std::ofstream(dir + "/o.json") << "{\"R\": 6, \"bolcf\": {\"grid_cols\": 7}}\n";
+  REQUIRE(read_options_file(dir + "/o.json").localization.top_r == 6);
+  REQUIRE(read_options_file(dir + "/o.json").bolcf.features.grid_cols == 7);
+}

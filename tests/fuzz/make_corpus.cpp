@@ -6,7 +6,7 @@
 //   json          the map's meta and extractor JSON, tasks.json, objects.json (excerpt)
 //   tasks         tasks.json files written by eval::TaskSet::write
 //   sequence      the simulated dataset's text files as folder, KITTI and Malaga layouts
-//   options       options files written by cv::FileStorage (YAML, JSON, XML)
+//   options       options files written by cv::FileStorage (YAML, JSON)
 // Deterministic: the same files on every run. Takes a few seconds (simulates 24 frames
 // of 160x120 and builds a map with small vocabularies).
 #include <cmath>
@@ -204,7 +204,7 @@ void task_seeds(const Sequence& seq) {
 }
 
 void option_seeds() {
-  for (const char* ext : {".yaml", ".json", ".xml"}) {
+  for (const char* ext : {".yaml", ".json"}) {
     cv::FileStorage fs(ext, cv::FileStorage::WRITE | cv::FileStorage::MEMORY);
     fs << "R" << 5 << "K" << 8 << "B" << 64 << "Tm" << 12.5 << "Tc" << 4.5 << "L" << 12 << "N" << 5000 << "rounds"
        << 50 << "words" << 500 << "vocab" << 4096 << "keyframe_step" << 8 << "keyframe_mode" << "track_survival"
