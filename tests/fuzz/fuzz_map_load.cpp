@@ -5,7 +5,7 @@
 // map.frames, egomotion.odometry, motion_prior.vocabulary, bolcf.*, sbow.*). The map is
 // loaded with its own parameters and with given query options; an accepted map must then
 // serve keyframe features (lazily parsed sbow.kf.<frame> sections), motion-prior tests and,
-// when its extractor is cheap, localize + detect on a small test image.
+// when its extractor and image size are small, detect on a test image of the map's size.
 #include <cmath>
 
 #include <opencv2/imgproc.hpp>
@@ -17,24 +17,31 @@ namespace {
 
 using namespace changedet;
 
-const cv::Mat& probe_image() {
-  static const cv::Mat img = [] {
-    cv::Mat m(72, 96, CV_8UC3);
+// A textured test image of the map's size (queries must have it), made once per size.
+cv::Mat probe_image(cv::Size size) {
+  static cv::Mat base = [] {
+    cv::Mat m(480, 640, CV_8UC3);
     cv::RNG rng(11);
     rng.fill(m, cv::RNG::UNIFORM, 0, 256);
-    cv::GaussianBlur(m, m, cv::Size(0, 0), 1.2);
-    cv::rectangle(m, cv::Rect(10, 10, 28, 20), cv::Scalar(240, 240, 240), cv::FILLED);
-    cv::circle(m, cv::Point(64, 40), 14, cv::Scalar(20, 30, 40), cv::FILLED);
+    cv::GaussianBlur(m, m, cv::Size(0, 0), 2.0);
+    for (int k = 0; k < 12; ++k) {
+      cv::rectangle(m, cv::Rect(20 + 50 * k, 30 + 31 * (k % 5), 28, 40), cv::Scalar(240, 240, 240), cv::FILLED);
+      cv::circle(m, cv::Point(40 + 47 * k, 300 - 17 * (k % 7)), 14, cv::Scalar(20, 30, 40), cv::FILLED);
+    }
     return m;
   }();
-  return img;
+  cv::Mat out;
+  cv::resize(base, out, size, 0, 0, cv::INTER_AREA);
+  return out;
 }
 
 // The extractor stored in the map runs on every query; only cheap ones are run here.
 bool cheap_to_query(const ChangeDetector& d) {
   const LocalFeatureOptions& o = d.localizer().extractor().options();
+  const cv::Size s = d.image_size();
   return o.type == "dense_rootsift" && o.grid_cols * o.grid_rows <= 1024 && o.image_width <= 640 &&
-         d.localizer().vocabulary().size() <= 100000;
+         d.localizer().vocabulary().size() <= 100000 && s.width >= 16 && s.width <= 640 && s.height >= 16 &&
+         s.height <= 480;
 }
 
 void exercise(const ChangeDetector& d) {
@@ -61,7 +68,8 @@ void exercise(const ChangeDetector& d) {
     fuzz::expect(std::find(kf.begin(), kf.end(), r) != kf.end(), "reference that is not a keyframe");
   if (!cheap_to_query(d)) return;
   fuzz::accepts([&] {
-    const DetectionResult res = d.detect(probe_image());
+    const DetectionResult res = d.detect(probe_image(d.image_size()));
+    fuzz::expect(!res.localization.empty() || d.localizer().index().size() == 0, "detect: no localization");
     for (int r : res.references)
       fuzz::expect(std::find(kf.begin(), kf.end(), r) != kf.end(), "detect: reference that is not a keyframe");
     for (const auto& f : res.features)
