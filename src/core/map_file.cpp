@@ -1,6 +1,8 @@
 #include "changedet/core/map_file.hpp"
 
+#include <dirent.h>
 #include <fcntl.h>
+#include <signal.h>
 #include <sys/mman.h>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -52,8 +54,48 @@ std::uint32_t crc32(const void* data, std::size_t size, std::uint32_t crc) {
   return ~crc;
 }
 
+std::size_t remove_stale_temp_files(const std::string& path) {
+  const auto slash = path.find_last_of('/');
+  const std::string prefix = (slash == std::string::npos ? path : path.substr(slash + 1)) + ".tmp.";
+  DIR* d = ::opendir(dir_of(path).c_str());
+  if (!d) return 0;
+  std::vector<std::string> stale;
+  while (const dirent* e = ::readdir(d)) {
+    const std::string name = e->d_name;
+    if (name.size() <= prefix.size() || name.compare(0, prefix.size(), prefix) != 0) continue;
+    // <prefix><pid>.<rest>: the pid is all digits up to the next dot.
+    const std::size_t dot = name.find('.', prefix.size());
+    const std::string digits = name.substr(prefix.size(), dot == std::string::npos ? std::string::npos : dot - prefix.size());
+    if (digits.empty() || digits.size() > 9 || digits.find_first_not_of("0123456789") != std::string::npos) continue;
+    const pid_t pid = static_cast<pid_t>(std::stol(digits));
+    if (pid <= 0 || pid == ::getpid()) continue;
+    if (::kill(pid, 0) == 0 || errno != ESRCH) continue;  // running (or not ours to signal): keep
+    stale.push_back(name);
+  }
+  ::closedir(d);
+  std::size_t removed = 0;
+  const std::string dir = slash == std::string::npos ? std::string() : path.substr(0, slash + 1);
+  for (const auto& name : stale)
+    if (::unlink((dir + name).c_str()) == 0) ++removed;
+  return removed;
+}
+
+void check_writable(const std::string& path) {
+  CHANGEDET_IO_CHECK(!path.empty(), "output path is empty");
+  struct stat st {};
+  if (::stat(path.c_str(), &st) == 0) {
+    CHANGEDET_IO_CHECK(!S_ISDIR(st.st_mode), path << ": cannot write: it is a folder");
+  }
+  const std::string probe = path + ".tmp." + std::to_string(::getpid()) + ".probe";
+  const int fd = ::open(probe.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+  CHANGEDET_IO_CHECK(fd >= 0, path << ": cannot write: " << errno_text());
+  ::close(fd);
+  ::unlink(probe.c_str());
+}
+
 void write_file_atomically(const std::string& path, const void* data, std::size_t size) {
   CHANGEDET_CHECK(!path.empty(), "write_file_atomically: empty path");
+  remove_stale_temp_files(path);
   // Unique temp name in the target's folder so rename() is atomic on the same filesystem.
   static std::atomic<unsigned> counter{0};
   std::random_device rd;
@@ -209,6 +251,8 @@ MapFileReader::MapFileReader(const std::string& path) : path_(path), verified_(n
     for (std::uint32_t i = 0; i < count; ++i) {
       MapSectionInfo s;
       const auto len = t.get<std::uint16_t>();
+      CHANGEDET_IO_CHECK(len <= t.remaining(), path << ": section " << i << " has a " << len
+                                                    << "-byte name beyond the table (corrupt table)");
       s.name.resize(len);
       t.get_bytes(s.name.data(), len);
       s.offset = t.get_u64();

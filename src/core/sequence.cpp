@@ -10,6 +10,7 @@
 
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <opencv2/core/utility.hpp>
 #include <opencv2/videoio.hpp>
 
 #include "changedet/core/check.hpp"
@@ -52,12 +53,74 @@ bool parse_numbers(const std::string& line, std::vector<double>& out) {
   return true;
 }
 
-cv::Mat imread_checked(const std::string& file, int flags) {
-  std::error_code ec;
-  CHANGEDET_IO_CHECK(fs::is_regular_file(file, ec), file << ": image file is missing");
-  cv::Mat m = cv::imread(file, flags);
-  CHANGEDET_IO_CHECK(!m.empty(), file << ": cannot decode image");
-  return m;
+cv::Mat imread_checked(const std::string& file, int flags) { return read_image_file(file, flags); }
+
+std::uint32_t be32(const std::uint8_t* p) {
+  return (std::uint32_t(p[0]) << 24) | (std::uint32_t(p[1]) << 16) | (std::uint32_t(p[2]) << 8) | p[3];
+}
+
+void check_declared_size(const std::string& file, std::uint64_t w, std::uint64_t h) {
+  CHANGEDET_IO_CHECK(w >= 1 && h >= 1, file << ": the header declares an empty " << w << "x" << h << " image");
+  CHANGEDET_IO_CHECK(w <= std::uint64_t(kMaxImageSide) && h <= std::uint64_t(kMaxImageSide) &&
+                         w * h <= std::uint64_t(kMaxImagePixels),
+                     file << ": the header declares a " << w << "x" << h << " image, beyond the limit of "
+                          << kMaxImageSide << " pixels per side and " << kMaxImagePixels << " pixels in all");
+}
+
+// PNG: signature, then chunks (u32 length, 4-byte type, data, CRC-32 of type + data) up to IEND.
+void check_png(const std::string& file, const std::vector<std::uint8_t>& b) {
+  std::size_t pos = 8;
+  bool ihdr = false;
+  while (true) {
+    CHANGEDET_IO_CHECK(pos + 12 <= b.size(), file << ": truncated PNG (no IEND chunk after " << pos << " bytes)");
+    const std::uint32_t len = be32(&b[pos]);
+    CHANGEDET_IO_CHECK(len <= b.size() - pos - 12, file << ": truncated or corrupt PNG (a " << len
+                                                        << "-byte chunk at byte " << pos << " runs past the end)");
+    const std::uint8_t* type = &b[pos + 4];
+    CHANGEDET_IO_CHECK(crc32(type, 4 + len) == be32(&b[pos + 8 + len]),
+                       file << ": corrupt PNG (CRC mismatch in chunk '" << std::string(type, type + 4) << "' at byte "
+                            << pos << ")");
+    const std::string name(type, type + 4);
+    if (!ihdr) {
+      CHANGEDET_IO_CHECK(name == "IHDR" && len >= 8, file << ": corrupt PNG (first chunk is not IHDR)");
+      check_declared_size(file, be32(&b[pos + 8]), be32(&b[pos + 12]));
+      ihdr = true;
+    }
+    if (name == "IEND") return;
+    pos += 12 + len;
+  }
+}
+
+// JPEG: SOI; the frame header (SOFn) gives the size; the file must end with EOI (FF D9),
+// allowing padding after it.
+void check_jpeg(const std::string& file, const std::vector<std::uint8_t>& b) {
+  std::size_t pos = 2;
+  bool sized = false;
+  while (!sized && pos + 4 <= b.size()) {
+    if (b[pos] != 0xFF) break;  // entropy-coded data or garbage: stop walking
+    const std::uint8_t marker = b[pos + 1];
+    if (marker == 0xFF) {
+      ++pos;  // fill byte
+      continue;
+    }
+    if (marker == 0xD8 || marker == 0x01 || (marker >= 0xD0 && marker <= 0xD7)) {
+      pos += 2;
+      continue;
+    }
+    const std::size_t len = (std::size_t(b[pos + 2]) << 8) | b[pos + 3];
+    const bool sof = marker >= 0xC0 && marker <= 0xCF && marker != 0xC4 && marker != 0xC8 && marker != 0xCC;
+    if (sof && len >= 7 && pos + 9 <= b.size()) {
+      check_declared_size(file, (std::uint64_t(b[pos + 7]) << 8) | b[pos + 8], (std::uint64_t(b[pos + 5]) << 8) | b[pos + 6]);
+      sized = true;
+    }
+    if (marker == 0xDA) break;  // start of scan: the header is over
+    pos += 2 + len;
+  }
+  std::size_t end = b.size();
+  const std::size_t floor = end > 4096 ? end - 4096 : 0;
+  while (end > floor && end >= 2 && !(b[end - 2] == 0xFF && b[end - 1] == 0xD9)) --end;
+  CHANGEDET_IO_CHECK(end >= 4 && b[end - 2] == 0xFF && b[end - 1] == 0xD9,
+                     file << ": truncated JPEG (no end-of-image marker)");
 }
 
 const Frame& frame_at(const std::vector<Frame>& frames, std::size_t i, const std::string& where) {
@@ -118,10 +181,12 @@ std::optional<CameraIntrinsics> with_image_size(std::optional<CameraIntrinsics> 
                                                 const std::vector<Frame>& frames) {
   if (!k || frames.empty() || frames[0].image_path.empty()) return k;
   // Read only the header-level size of the first image; cheap and tells users the size.
-  const cv::Mat first = cv::imread(frames[0].image_path, cv::IMREAD_UNCHANGED);
-  if (!first.empty()) {
+  try {
+    const cv::Mat first = read_image_file(frames[0].image_path, cv::IMREAD_UNCHANGED);
     k->width = first.cols;
     k->height = first.rows;
+  } catch (const IoError&) {
+    // An unreadable first image is reported when it is loaded (or skipped).
   }
   return k;
 }
@@ -129,6 +194,33 @@ std::optional<CameraIntrinsics> with_image_size(std::optional<CameraIntrinsics> 
 }  // namespace
 
 // ---------------------------------------------------------------------------------------
+
+cv::Mat read_image_file(const std::string& file, int flags) {
+  std::error_code ec;
+  CHANGEDET_IO_CHECK(fs::is_regular_file(file, ec), file << ": image file is missing");
+  std::vector<std::uint8_t> bytes;
+  {
+    std::ifstream in(file, std::ios::binary);
+    CHANGEDET_IO_CHECK(in, file << ": cannot open image file");
+    in.seekg(0, std::ios::end);
+    const std::streamoff n = in.tellg();
+    CHANGEDET_IO_CHECK(n > 0, file << ": empty image file");
+    in.seekg(0);
+    bytes.resize(static_cast<std::size_t>(n));
+    CHANGEDET_IO_CHECK(in.read(reinterpret_cast<char*>(bytes.data()), n), file << ": cannot read image file");
+  }
+  static const std::uint8_t png_sig[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1A, '\n'};
+  if (bytes.size() >= 8 && std::equal(png_sig, png_sig + 8, bytes.begin())) check_png(file, bytes);
+  else if (bytes.size() >= 3 && bytes[0] == 0xFF && bytes[1] == 0xD8 && bytes[2] == 0xFF) check_jpeg(file, bytes);
+  cv::Mat m;
+  try {
+    m = cv::imdecode(bytes, flags);
+  } catch (const cv::Exception& e) {
+    throw IoError(file + ": cannot decode image: " + e.what());
+  }
+  CHANGEDET_IO_CHECK(!m.empty(), file << ": cannot decode image");
+  return m;
+}
 
 std::vector<Pose> read_poses_file(const std::string& file) {
   std::ifstream in(file);
@@ -355,6 +447,49 @@ MalagaSequence::MalagaSequence(const std::string& dir) : ImageFileSequence(dir) 
   }
 }
 
+
+// ---------------------------------------------------------------------------------------
+// Readable frames
+
+ReadableFrames::ReadableFrames(const Sequence& base) : base_(base) {
+  const std::size_t n = base.size();
+  std::vector<std::string> errors(n);
+  std::vector<char> ok(n, 0);
+  const auto probe = [&](std::size_t i) {
+    try {
+      ok[i] = !base.load_image(i, cv::IMREAD_GRAYSCALE).empty();
+      if (!ok[i]) errors[i] = "empty image";
+    } catch (const std::exception& e) {
+      errors[i] = e.what();
+    }
+  };
+  if (base.kind() == "video") {
+    for (std::size_t i = 0; i < n; ++i) probe(i);  // sequential decoding is the fast way
+  } else {
+    cv::parallel_for_(cv::Range(0, static_cast<int>(n)), [&](const cv::Range& r) {
+      for (int i = r.start; i < r.end; ++i) probe(static_cast<std::size_t>(i));
+    });
+  }
+  for (std::size_t i = 0; i < n; ++i) {
+    if (ok[i]) {
+      Frame f = base.frame(i);
+      f.index = static_cast<int>(kept_.size());
+      kept_.push_back(i);
+      frames_.push_back(std::move(f));
+    } else {
+      skipped_.push_back({i, base.frame(i).image_path, errors[i]});
+    }
+  }
+}
+
+const Frame& ReadableFrames::frame(std::size_t i) const { return frame_at(frames_, i, base_.path()); }
+
+std::size_t ReadableFrames::base_index(std::size_t i) const {
+  frame(i);
+  return kept_[i];
+}
+
+cv::Mat ReadableFrames::load_image(std::size_t i, int flags) const { return base_.load_image(base_index(i), flags); }
 
 // ---------------------------------------------------------------------------------------
 // Video

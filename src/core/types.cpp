@@ -10,6 +10,29 @@ namespace changedet {
 
 std::string version() { return CHANGEDET_VERSION_STRING; }
 
+std::string mat_type_name(int type) {
+  static const char* const depths[] = {"8U", "8S", "16U", "16S", "32S", "32F", "64F", "16F"};
+  const int depth = CV_MAT_DEPTH(type), cn = CV_MAT_CN(type);
+  return std::string("CV_") + depths[depth] + "C" + std::to_string(cn);
+}
+
+void check_image(const cv::Mat& image, const std::string& what, int min_side) {
+  CHANGEDET_CHECK(!image.empty(), what << ": empty image");
+  CHANGEDET_CHECK(image.dims == 2, what << ": expected a 2-D image, got " << image.dims << " dimensions");
+  CHANGEDET_CHECK(image.depth() == CV_8U, what << ": expected an 8-bit image, got " << mat_type_name(image.type())
+                                               << " (convert 16-bit or float images to 8-bit first)");
+  const int c = image.channels();
+  CHANGEDET_CHECK(c == 1 || c == 3 || c == 4,
+                  what << ": expected 1, 3 or 4 channels (gray, BGR, BGRA), got " << mat_type_name(image.type()));
+  CHANGEDET_CHECK(image.cols <= kMaxImageSide && image.rows <= kMaxImageSide &&
+                      static_cast<long long>(image.cols) * image.rows <= kMaxImagePixels,
+                  what << ": image " << image.cols << "x" << image.rows << " exceeds the limit of " << kMaxImageSide
+                       << " pixels per side and " << kMaxImagePixels << " pixels in all");
+  CHANGEDET_CHECK(image.cols >= min_side && image.rows >= min_side,
+                  what << ": image " << image.cols << "x" << image.rows << " is too small (at least " << min_side
+                       << " pixels per side)");
+}
+
 Eigen::Matrix3d CameraIntrinsics::K() const {
   Eigen::Matrix3d k;
   k << fx, 0, cx, 0, fy, cy, 0, 0, 1;

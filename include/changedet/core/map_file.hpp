@@ -22,9 +22,22 @@ namespace changedet {
 /// CRC-32 (IEEE 802.3, as zlib) of a byte range; `crc` continues a previous value.
 std::uint32_t crc32(const void* data, std::size_t size, std::uint32_t crc = 0);
 
-/// Writes a whole file atomically: a temp file in the same folder, fsync, rename.
-/// On any error the temp file is removed and the target is untouched.
+/// Writes a whole file atomically: a temp file `<path>.tmp.<pid>.<n>.<r>` in the same folder,
+/// fsync, rename, fsync of the folder. On any error the temp file is removed and the target
+/// is untouched; a writer killed mid-way leaves the old file intact and its temp behind, which
+/// the next write of the same path removes (remove_stale_temp_files).
 void write_file_atomically(const std::string& path, const void* data, std::size_t size);
+
+/// Removes the temp files `<path>.tmp.<pid>.*` of writers that are gone: those whose <pid> is
+/// no running process of this machine (kill(pid, 0) fails with ESRCH). Temps of running
+/// processes (this one included) are kept. Returns how many were removed; errors are ignored
+/// (a folder that cannot be listed removes nothing).
+std::size_t remove_stale_temp_files(const std::string& path);
+
+/// Throws IoError naming the path unless a file can be created at `path` (the folder exists
+/// and is writable, and `path` is not a folder). Nothing is left behind; an existing file is
+/// not modified. For programs that should fail before a long computation, not after it.
+void check_writable(const std::string& path);
 
 /// Collects named sections, then writes them as one map file atomically.
 class MapFileWriter {

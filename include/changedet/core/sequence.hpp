@@ -104,6 +104,54 @@ class VideoSequence : public Sequence {
   std::unique_ptr<Decoder> decoder_;
 };
 
+/// What a map build does with a frame whose image is missing or cannot be decoded.
+enum class UnreadableFrames {
+  Fail,  ///< stop with an IoError naming the file (the default)
+  Skip   ///< leave the frame out (ReadableFrames) and report it in the build's stats
+};
+
+/// One frame a ReadableFrames view left out.
+struct SkippedFrame {
+  std::size_t index = 0;  ///< its index in the base sequence
+  std::string path;       ///< its image file ("" for a video frame)
+  std::string error;      ///< why it could not be read
+};
+
+/// The frames of a sequence whose image can be read, in order, as a sequence of their own:
+/// frame i of the view is the i-th readable frame (Frame::index = i; path, time stamp and
+/// pose are kept). Construction decodes every image once (in parallel) to find out;
+/// skipped() lists the others. An image that becomes unreadable later still throws from
+/// load_image. The base sequence must outlive the view.
+class ReadableFrames : public Sequence {
+ public:
+  explicit ReadableFrames(const Sequence& base);
+  std::string kind() const override { return base_.kind(); }
+  const std::string& path() const override { return base_.path(); }
+  std::size_t size() const override { return kept_.size(); }
+  const Frame& frame(std::size_t i) const override;
+  std::optional<CameraIntrinsics> intrinsics() const override { return base_.intrinsics(); }
+  cv::Mat load_image(std::size_t i, int imread_flags = 1) const override;
+
+  const std::vector<SkippedFrame>& skipped() const { return skipped_; }
+  /// Index in the base sequence of the view's frame i.
+  std::size_t base_index(std::size_t i) const;
+
+ private:
+  const Sequence& base_;
+  std::vector<std::size_t> kept_;
+  std::vector<Frame> frames_;
+  std::vector<SkippedFrame> skipped_;
+};
+
+/// Reads an image file as cv::imread does (cv::IMREAD_* flags), refusing with an IoError
+/// naming the file what would decode wrongly, noisily or into a huge buffer: a missing or
+/// unreadable file; a PNG whose chunk structure or CRCs are broken (truncated or corrupt; libpng
+/// would print its own error); a JPEG without its end-of-image marker (truncated: libjpeg would
+/// fill the rest grey and print a warning); a PNG or JPEG header declaring more than
+/// kMaxImageSide / kMaxImagePixels (check_image's limits). Other formats are only decoded.
+/// The sequence readers and the CLI read images through it.
+cv::Mat read_image_file(const std::string& path, int imread_flags = 1 /*cv::IMREAD_COLOR*/);
+
 /// Reads a poses.txt (12 numbers a line). Throws IoError naming file and line.
 std::vector<Pose> read_poses_file(const std::string& file);
 /// Writes poses.txt atomically.

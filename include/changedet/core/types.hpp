@@ -16,6 +16,19 @@ namespace changedet {
 /// Library version, e.g. "0.1.0"; equals `changedet.__version__` in Python.
 std::string version();
 
+/// Images every entry point takes (facade queries, the tracker, the local-feature
+/// extractors, the Harris-Laplace detector, sequences): 8-bit, 1 (gray), 3 (BGR) or 4 (BGRA)
+/// channels, 2-D, at least 1 pixel, at most kMaxImageSide pixels per side and kMaxImagePixels
+/// pixels in all (a 20000 x 20000 frame is refused instead of exhausting memory; see
+/// docs/reliability.md). 16-bit or float images are refused, not rescaled: convert them first.
+inline constexpr int kMaxImageSide = 16384;
+inline constexpr long long kMaxImagePixels = 40000000;  ///< e.g. 7680 x 5200 (SBoW peaks near 80 bytes a pixel)
+/// Throws std::invalid_argument naming `what`, the size and the type (e.g. "CV_16UC1")
+/// unless `image` is such an image with both sides >= min_side.
+void check_image(const cv::Mat& image, const std::string& what, int min_side = 1);
+/// A readable name of an OpenCV matrix type ("CV_8UC3").
+std::string mat_type_name(int type);
+
 /// Pinhole camera intrinsics in pixels. width/height are 0 when unknown.
 struct CameraIntrinsics {
   double fx = 0, fy = 0, cx = 0, cy = 0;
