@@ -251,7 +251,9 @@ struct ScoreStats {
 };
 
 /// Scores every query feature against the R reference keyframes. `prior` may be null
-/// (no-prior mode). Reference keyframes must use the query's code length.
+/// (no-prior mode). Reference keyframes must use the query's code length. The motion prior
+/// sees positions in pixels of the query's image: a reference from an image of another size
+/// (ImageFeatures::image_width/height) has its keypoint positions scaled to it first.
 std::vector<FeatureScore> score(const ImageFeatures& query, const std::vector<const ImageFeatures*>& references,
                                 const MotionAnomalyTest* prior, const ScorerOptions& options = {},
                                 ScoreStats* stats = nullptr);

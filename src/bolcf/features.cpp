@@ -114,10 +114,7 @@ std::unique_ptr<LocalFeatureExtractor> LocalFeatureExtractor::Create(const Local
 namespace {
 
 cv::Mat to_gray(const cv::Mat& image) {
-  CHANGEDET_CHECK(!image.empty(), "extract: empty image");
-  CHANGEDET_CHECK(image.depth() == CV_8U, "extract: 8-bit image expected, got depth " << image.depth());
-  CHANGEDET_CHECK(image.channels() == 1 || image.channels() == 3 || image.channels() == 4,
-                  "extract: 1, 3 or 4 channels expected, got " << image.channels());
+  check_image(image, "LocalFeatureExtractor::extract");
   cv::Mat gray;
   if (image.channels() == 3) cv::cvtColor(image, gray, cv::COLOR_BGR2GRAY);
   else if (image.channels() == 4) cv::cvtColor(image, gray, cv::COLOR_BGRA2GRAY);
@@ -126,8 +123,7 @@ cv::Mat to_gray(const cv::Mat& image) {
 }
 
 cv::Mat to_bgr(const cv::Mat& image) {
-  CHANGEDET_CHECK(!image.empty(), "extract: empty image");
-  CHANGEDET_CHECK(image.depth() == CV_8U, "extract: 8-bit image expected, got depth " << image.depth());
+  check_image(image, "LocalFeatureExtractor::extract");
   cv::Mat bgr;
   if (image.channels() == 1) cv::cvtColor(image, bgr, cv::COLOR_GRAY2BGR);
   else if (image.channels() == 4) cv::cvtColor(image, bgr, cv::COLOR_BGRA2BGR);
@@ -262,6 +258,13 @@ LocalFeatures DenseRootSiftExtractor::extract(const cv::Mat& image) const {
   double s = 1.0;
   if (options_.image_width > 0 && gray8.cols != options_.image_width) {
     s = double(options_.image_width) / gray8.cols;
+    // A strip far taller than wide would be blown up to image_width columns (a 1x2000 image to
+    // 320x640000, gigabytes of gradients): refused instead.
+    CHANGEDET_CHECK(gray8.rows <= 8.0 * gray8.cols,
+                    "LocalFeatureExtractor::extract: image " << gray8.cols << "x" << gray8.rows
+                                                             << " is more than 8 times taller than wide (resized to "
+                                                             << options_.image_width << " columns it would have "
+                                                             << std::lround(gray8.rows * s) << " rows)");
     const int h = std::max(1, static_cast<int>(std::lround(gray8.rows * s)));
     cv::resize(gray8, gray, cv::Size(options_.image_width, h), 0, 0, s < 1 ? cv::INTER_AREA : cv::INTER_LINEAR);
   }

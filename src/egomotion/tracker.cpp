@@ -59,10 +59,8 @@ void EgoMotionOptions::check() const {
 namespace detail {
 
 cv::Mat to_gray(const cv::Mat& image, const char* what) {
-  CHANGEDET_CHECK(!image.empty(), what << ": empty image");
-  CHANGEDET_CHECK(image.depth() == CV_8U, what << ": expected an 8-bit image, got depth " << image.depth());
+  check_image(image, what);
   const int c = image.channels();
-  CHANGEDET_CHECK(c == 1 || c == 3 || c == 4, what << ": expected 1, 3 or 4 channels, got " << c);
   if (c == 1) return image;
   cv::Mat g;
   cv::cvtColor(image, g, c == 3 ? cv::COLOR_BGR2GRAY : cv::COLOR_BGRA2GRAY);

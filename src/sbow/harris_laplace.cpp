@@ -48,11 +48,7 @@ namespace {
 
 cv::Mat to_gray_u8(cv::InputArray image, const char* what) {
   const cv::Mat m = image.getMat();
-  CHANGEDET_CHECK(!m.empty(), what << ": empty image");
-  CHANGEDET_CHECK(m.depth() == CV_8U, what << ": expected an 8-bit image, got depth " << m.depth());
-  CHANGEDET_CHECK(m.channels() == 1 || m.channels() == 3 || m.channels() == 4,
-                  what << ": expected 1, 3 or 4 channels, got " << m.channels());
-  CHANGEDET_CHECK(m.dims == 2, what << ": expected a 2-D image");
+  check_image(m, what);
   if (m.channels() == 1) return m;
   cv::Mat g;
   cv::cvtColor(m, g, m.channels() == 3 ? cv::COLOR_BGR2GRAY : cv::COLOR_BGRA2GRAY);

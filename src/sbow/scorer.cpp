@@ -35,12 +35,18 @@ std::vector<FeatureScore> score(const ImageFeatures& query, const std::vector<co
   }
   const int bits = query.codes.bits();
   std::vector<std::size_t> offset;  // first feature of each reference in the concatenation
+  std::vector<float> scale_x, scale_y;  // reference pixels -> query pixels
   BinaryCodes all(bits > 0 ? bits : 128, 0);
   std::size_t total = 0;
   for (std::size_t r = 0; r < references.size(); ++r) {
     const ImageFeatures* ref = references[r];
     CHANGEDET_CHECK(ref != nullptr, "score: reference " << r << " is null");
     ref->check();
+    // The motion prior compares the query's positions with the reference's: a reference from
+    // an image of another size has its positions scaled to the query's image first.
+    scale_x.push_back(ref->image_width > 0 && query.image_width > 0 ? float(query.image_width) / ref->image_width : 1.f);
+    scale_y.push_back(ref->image_height > 0 && query.image_height > 0 ? float(query.image_height) / ref->image_height
+                                                                      : 1.f);
     CHANGEDET_CHECK(ref->empty() || query.empty() || ref->codes.bits() == bits,
                     "score: reference " << r << " (frame " << ref->frame << ") has " << ref->codes.bits()
                                         << "-bit codes, the query " << bits);
@@ -90,7 +96,7 @@ std::vector<FeatureScore> score(const ImageFeatures& query, const std::vector<co
         bool m = false;
         if (apply_prior && !(options.skip_prior_on_anomaly_keyframes && ref.anomaly) && d > 0) {
           const Keypoint& kr = ref.keypoints[local];
-          m = prior->is_anomalous(fs.x, fs.y, kr.x, kr.y, query.image_width);
+          m = prior->is_anomalous(fs.x, fs.y, kr.x * scale_x[r], kr.y * scale_y[r], query.image_width);
           ++my_tests;
         }
         const double v = static_cast<double>(d) * (m ? 2.0 : 1.0);
@@ -120,8 +126,7 @@ std::vector<FeatureScore> score(const ImageFeatures& query, const std::vector<co
 
 cv::Mat render_overlay(const cv::Mat& image, const std::vector<FeatureScore>& scores,
                        const std::vector<Box>& gt_boxes, const OverlayOptions& options) {
-  CHANGEDET_CHECK(!image.empty() && image.depth() == CV_8U && (image.channels() == 1 || image.channels() == 3),
-                  "render_overlay: expected a gray or BGR uint8 image");
+  check_image(image, "render_overlay");
   CHANGEDET_CHECK(options.alpha >= 0 && options.alpha <= 1,
                   "OverlayOptions.alpha must be in [0, 1], got " << options.alpha);
   CHANGEDET_CHECK(options.footprint > 0 && std::isfinite(options.footprint),
@@ -131,6 +136,8 @@ cv::Mat render_overlay(const cv::Mat& image, const std::vector<FeatureScore>& sc
   cv::Mat bgr;
   if (image.channels() == 1)
     cv::cvtColor(image, bgr, cv::COLOR_GRAY2BGR);
+  else if (image.channels() == 4)
+    cv::cvtColor(image, bgr, cv::COLOR_BGRA2BGR);
   else
     bgr = image.clone();
   std::vector<float> ls;

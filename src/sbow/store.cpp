@@ -131,6 +131,16 @@ KeyframeStore::KeyframeStore(const MapFileReader& reader)
                        r.context() << ": bad or repeated keyframe frame " << e.frame);
     CHANGEDET_IO_CHECK(reader.has_section(kf_section(e.frame)),
                        r.context() << ": keyframe " << e.frame << " has no section '" << kf_section(e.frame) << "'");
+    // Bounded by what the file holds: a feature takes 20 bytes plus its code in its section.
+    const std::uint64_t kf_bytes = reader.info(kf_section(e.frame)).size;
+    const std::uint64_t per_feature = 20 + 8 * static_cast<std::uint64_t>((projection_.bits() + 63) / 64);
+    CHANGEDET_IO_CHECK(e.features <= kf_bytes / per_feature,
+                       r.context() << ": keyframe " << e.frame << " claims " << e.features << " features, its section of "
+                                   << kf_bytes << " bytes holds at most " << kf_bytes / per_feature);
+    CHANGEDET_IO_CHECK(e.image_width >= 0 && e.image_height >= 0 && e.image_width <= kMaxImageSide &&
+                           e.image_height <= kMaxImageSide,
+                       r.context() << ": keyframe " << e.frame << " has image size " << e.image_width << "x"
+                                   << e.image_height);
     entries_.push_back(e);
   }
   r.expect_end();
