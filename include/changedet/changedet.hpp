@@ -53,6 +53,9 @@ struct ChangeDetectorOptions {
   bool learn_motion_prior = true;      ///< false: build without a prior (ablation)
   /// Used when the sequence has no calib.txt: fx = fy = focal_guess * image width.
   double focal_guess = 0.8;
+  /// build_map with a frame whose image is missing or undecodable: Fail (an IoError naming
+  /// the file) or Skip (the map is built from the readable frames; MapBuildStats lists the others).
+  UnreadableFrames unreadable_frames = UnreadableFrames::Fail;
 
   void check() const {
     egomotion.check();
@@ -95,7 +98,8 @@ struct ChangeDetectorOptions {
 /// reader use): R, K, B, Tm (0 = calibrated), Tm_false_alarm, motion_all_offsets (0/1), Tc, L, N,
 /// rounds, words, vocab, keyframe_step, keyframe_mode
 /// ("every_n" | "track_survival"), motion_prior (0/1), skip_prior_on_anomaly_keyframes (0/1),
-/// projection_seed, bolcf_image_width. Throws std::invalid_argument naming the key or value.
+/// projection_seed, bolcf_image_width, unreadable_frames ("fail" | "skip"). Throws
+/// std::invalid_argument naming the key or value.
 inline void set_option(ChangeDetectorOptions& o, const std::string& key, const std::string& value) {
   const auto number = [&]() {
     char* end = nullptr;
@@ -142,6 +146,10 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
                       "option 'projection_seed': expected an integer in [0, 2^64), got '" << value << "'");
       o.projection_seed = static_cast<std::uint64_t>(v);
     }
+  } else if (key == "unreadable_frames") {
+    CHANGEDET_CHECK(value == "fail" || value == "skip",
+                    "option 'unreadable_frames': expected fail or skip, got '" << value << "'");
+    o.unreadable_frames = value == "skip" ? UnreadableFrames::Skip : UnreadableFrames::Fail;
   } else if (key == "motion_prior") o.learn_motion_prior = o.scorer.use_motion_prior = flag();
   else if (key == "skip_prior_on_anomaly_keyframes") o.scorer.skip_prior_on_anomaly_keyframes = flag();
   else if (key == "keyframe_mode") {
@@ -207,6 +215,9 @@ struct MapBuildStats {
   int vocabulary_words = 0;
   bool vocabulary_trained_on_map = false;
   bool intrinsics_guessed = false;
+  /// Frames left out because their image could not be read (UnreadableFrames::Skip); the
+  /// map's frame i is then the i-th readable frame of the sequence.
+  std::vector<SkippedFrame> skipped_frames;
   MotionPriorStats motion_prior;
   std::map<std::string, double> ms;    ///< per stage
 };
@@ -252,10 +263,17 @@ class ChangeDetector {
   /// keyframes), the motion prior (unless given with set_motion_prior or disabled),
   /// the BoLCF vocabulary (unless given with set_vocabulary: then it is trained on the
   /// map's own frames, and the stats say so) and index, and SBoW features of keyframes.
-  MapBuildStats build_map(const Sequence& sequence, const Progress& progress = nullptr) {
+  MapBuildStats build_map(const Sequence& input, const Progress& progress = nullptr) {
     options_.check();
-    CHANGEDET_CHECK(sequence.size() >= 2, sequence.path() << ": a map needs at least 2 frames, got " << sequence.size());
     MapBuildStats st;
+    std::optional<ReadableFrames> readable;
+    if (options_.unreadable_frames == UnreadableFrames::Skip) {
+      report(progress, "check images", 0, input.size());
+      st.skipped_frames = readable.emplace(input).skipped();
+    }
+    const Sequence& sequence = readable ? static_cast<const Sequence&>(*readable) : input;
+    CHANGEDET_CHECK(sequence.size() >= 2, sequence.path() << ": a map needs at least 2 frames, got " << sequence.size()
+                                                          << (readable ? " readable" : ""));
     Timer total;
     frames_.clear();
     keyframe_features_.clear();
@@ -308,6 +326,11 @@ class ChangeDetector {
     extractor_ = std::make_shared<sbow::FeatureExtractor>(projection_, sbow_extractor_options());
     add_keyframe_features(sequence, 0, sequence.size(), progress);
     st.ms["sbow"] = t.lap();
+    std::size_t kf_features = 0;
+    for (const auto& [frame, f] : keyframe_features_) kf_features += f.size();
+    CHANGEDET_RUNTIME(kf_features > 0, sequence.path() << ": no features in any of the " << keyframe_features_.size()
+                                                       << " keyframes (blank, black or saturated images?): "
+                                                          "such a map cannot explain anything");
 
     st.frames = frames_.size();
     st.ms["total"] = total.lap();
@@ -379,6 +402,8 @@ class ChangeDetector {
   std::vector<QueryResult> localize(const cv::Mat& image, int top_r = 0, const DetectOptions& options = {}) const {
     require_map("localize");
     check_query_image(image);
+    check_top_r(top_r, "localize: R");
+    check_top_r(options.top_r, "DetectOptions.top_r");
     QueryOptions q = options_.localization;
     if (top_r > 0) q.top_r = top_r;
     else if (options.top_r > 0) q.top_r = options.top_r;
@@ -394,6 +419,8 @@ class ChangeDetector {
   DetectionResult detect(const cv::Mat& image, const DetectOptions& options = {}) const {
     require_map("detect");
     check_query_image(image);
+    check_query_size(image);
+    check_top_r(options.top_r, "DetectOptions.top_r");
     DetectionResult r;
     Timer t;
     r.localization = localize(image, 0, options);
@@ -412,6 +439,7 @@ class ChangeDetector {
   sbow::ImageFeatures extract_query(const cv::Mat& image, cv::Mat* sift_descriptors = nullptr) const {
     require_map("extract_query");
     check_query_image(image);
+    check_query_size(image);
     return extractor_->extract(image, sift_descriptors);
   }
 
@@ -527,8 +555,10 @@ class ChangeDetector {
     const auto mv = reader->view("meta");
     const Json meta = Json::parse(std::string(reinterpret_cast<const char*>(mv.data), mv.size), path + ": section 'meta'");
     try {
-      d.image_size_ = cv::Size(static_cast<int>(meta.at("image_width").as_int()),
-                               static_cast<int>(meta.at("image_height").as_int()));
+      const long long w = meta.at("image_width").as_int(), h = meta.at("image_height").as_int();
+      CHANGEDET_CHECK(w >= 1 && h >= 1 && w <= kMaxImageSide && h <= kMaxImageSide,
+                      "image size " << w << "x" << h << " outside 1.." << kMaxImageSide);
+      d.image_size_ = cv::Size(static_cast<int>(w), static_cast<int>(h));
       if (!query_options) {
         const Json& p = meta.at("parameters");
         d.options_.localization.top_r = static_cast<int>(p.at("R").as_int());
@@ -540,6 +570,7 @@ class ChangeDetector {
         d.options_.egomotion.keyframe_step = static_cast<int>(p.at("keyframe_step").as_int());
         d.options_.scorer.skip_prior_on_anomaly_keyframes = p.at("skip_prior_on_anomaly_keyframes").as_bool();
       }
+      d.options_.check();
     } catch (const std::invalid_argument& e) {
       throw IoError(path + ": section 'meta': " + e.what());
     }
@@ -567,12 +598,19 @@ class ChangeDetector {
     }
     fr.expect_end();
     d.odometry_ = load_odometry(*reader);
+    CHANGEDET_IO_CHECK(d.odometry_.size() == d.frames_.size(),
+                       path << ": section 'egomotion.odometry' holds " << d.odometry_.size() << " frames, the map "
+                            << d.frames_.size());
     if (reader->has_section(MotionVocabulary::kSection)) {
       d.prior_ = std::make_shared<MotionVocabulary>(MotionVocabulary::load(*reader));
       d.prior_given_ = true;
     }
     d.localizer_ = std::make_shared<BolcfLocalizer>(BolcfLocalizer::load(*reader));
     d.vocabulary_ = d.localizer_->index().vocabulary_ptr();
+    for (int f : d.localizer_->index().frames())
+      CHANGEDET_IO_CHECK(f >= 0 && static_cast<std::size_t>(f) < d.frames_.size(),
+                         path << ": section 'bolcf.index' holds frame " << f << ", the map has " << d.frames_.size()
+                              << " frames");
     d.store_ = std::make_shared<sbow::KeyframeStore>(*reader);
     d.projection_ = d.store_->projection();
     d.options_.bits = d.projection_.bits();
@@ -603,10 +641,19 @@ class ChangeDetector {
     CHANGEDET_RUNTIME(localizer_ != nullptr, "ChangeDetector::" << what << ": no map (call build_map or load first)");
   }
 
-  void check_query_image(const cv::Mat& image) const {
-    CHANGEDET_CHECK(!image.empty(), "query image is empty");
-    CHANGEDET_CHECK(image.depth() == CV_8U && (image.channels() == 1 || image.channels() == 3 || image.channels() == 4),
-                    "query image must be 8-bit gray, BGR or BGRA, got type " << image.type());
+  // Every query: check_image's limits, and at least kMinQuerySide pixels a side.
+  static constexpr int kMinQuerySide = 16;
+  void check_query_image(const cv::Mat& image) const { check_image(image, "query image", kMinQuerySide); }
+  // The scorer compares query positions with the map's keyframe positions (the motion
+  // prior's 4-D motions), so a query must have the map's image size.
+  void check_query_size(const cv::Mat& image) const {
+    CHANGEDET_CHECK(image_size_.empty() || image.size() == image_size_,
+                    "query image " << image.cols << "x" << image.rows << " differs from the map's "
+                                   << image_size_.width << "x" << image_size_.height
+                                   << " images (resize it: the motion prior compares positions in map pixels)");
+  }
+  static void check_top_r(int top_r, const char* what) {
+    CHANGEDET_CHECK(top_r >= 0, what << " must be >= 1 (0 = the map's R), got " << top_r);
   }
 
   static bool allowed(int frame, const DetectOptions& o) {
@@ -927,8 +974,12 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
   eval_detail::parallel_for_each_index(n, [&](std::size_t ti) {
     const eval::Task& task = tasks.tasks[ti];
     const std::string qpath = dataset_dir + "/" + task.query;
-    const cv::Mat img = cv::imread(qpath, cv::IMREAD_COLOR);
-    CHANGEDET_IO_CHECK(!img.empty(), qpath << ": cannot read query image of task " << ti);
+    cv::Mat img;
+    try {
+      img = read_image_file(qpath, cv::IMREAD_COLOR);
+    } catch (const IoError& e) {
+      throw IoError(std::string(e.what()) + " (the query image of task " + std::to_string(ti) + ")");
+    }
     boxes[ti] = task.changes;
     dropped[ti] = eval::clip_boxes(boxes[ti], img.cols, img.rows);
     const DetectOptions d = detect_options(task);

@@ -133,6 +133,19 @@ CHANGEDET_PYTHON_BINDINGS(0, core) {
           },
           py::arg("i"), py::arg("gray") = false, "Frame i's image as a uint8 numpy array (BGR or gray).");
 
+  py::enum_<UnreadableFrames>(m, "UnreadableFrames",
+                              "What a map build does with a frame whose image cannot be read.")
+      .value("FAIL", UnreadableFrames::Fail, "stop with an IoError naming the file (default)")
+      .value("SKIP", UnreadableFrames::Skip, "leave it out; MapBuildStats.skipped_frames lists it");
+
+  py::class_<SkippedFrame>(m, "SkippedFrame", "A frame left out of a map build (unreadable image).")
+      .def_readonly("index", &SkippedFrame::index, "index in the sequence")
+      .def_readonly("path", &SkippedFrame::path)
+      .def_readonly("error", &SkippedFrame::error)
+      .def("__repr__", [](const SkippedFrame& f) {
+        return "SkippedFrame(index=" + std::to_string(f.index) + ", path='" + f.path + "')";
+      });
+
   py::class_<MapFileWriter>(m, "MapFileWriter", "Collects named sections and writes them atomically as one map file.")
       .def(py::init<>())
       .def("add_section",

@@ -37,6 +37,8 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def_readwrite("scorer", &ChangeDetectorOptions::scorer)
       .def_readwrite("learn_motion_prior", &ChangeDetectorOptions::learn_motion_prior)
       .def_readwrite("focal_guess", &ChangeDetectorOptions::focal_guess)
+      .def_readwrite("unreadable_frames", &ChangeDetectorOptions::unreadable_frames,
+                     "UnreadableFrames.FAIL (default) or SKIP: what build_map does with an unreadable image")
       .def("check", &ChangeDetectorOptions::check)
       .def("to_dict", [](const ChangeDetectorOptions& o) { return json_to_python(o.to_json()); })
       .def_static("read", &read_options_file, py::arg("path"), py::arg("base") = ChangeDetectorOptions{},
@@ -51,6 +53,7 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def_readonly("vocabulary_words", &MapBuildStats::vocabulary_words)
       .def_readonly("vocabulary_trained_on_map", &MapBuildStats::vocabulary_trained_on_map)
       .def_readonly("intrinsics_guessed", &MapBuildStats::intrinsics_guessed)
+      .def_readonly("skipped_frames", &MapBuildStats::skipped_frames, "frames left out (UnreadableFrames.SKIP)")
       .def_property_readonly("ms", [](const MapBuildStats& s) { return ms_dict(s.ms); });
 
   py::class_<DetectOptions>(m, "DetectOptions", "Which map frames a query may use (loop-closure protocol).")

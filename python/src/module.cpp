@@ -28,6 +28,13 @@ cv::Mat image_from_numpy(const py::array& a, const char* what) {
     throw py::value_error(std::string(what) + ": expected shape (H, W) or (H, W, 1|3|4), got ndim " +
                           std::to_string(a.ndim()));
   if (a.shape(0) == 0 || a.shape(1) == 0) throw py::value_error(std::string(what) + ": empty image");
+  // The size limit of every image entry point (changedet::check_image), checked before the
+  // array is copied so that a huge frame is refused without touching its memory.
+  if (a.shape(0) > kMaxImageSide || a.shape(1) > kMaxImageSide ||
+      static_cast<long long>(a.shape(0)) * a.shape(1) > kMaxImagePixels)
+    throw py::value_error(std::string(what) + ": image " + std::to_string(a.shape(1)) + "x" +
+                          std::to_string(a.shape(0)) + " exceeds the limit of " + std::to_string(kMaxImageSide) +
+                          " pixels per side and " + std::to_string(kMaxImagePixels) + " pixels in all");
   const auto c = py::array_t<std::uint8_t, py::array::c_style | py::array::forcecast>::ensure(a);
   const int ch = a.ndim() == 3 ? static_cast<int>(a.shape(2)) : 1;
   cv::Mat view(static_cast<int>(a.shape(0)), static_cast<int>(a.shape(1)), CV_8UC(ch),
