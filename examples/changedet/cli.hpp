@@ -62,6 +62,12 @@ const std::map<std::string, Command>& commands();
 Args parse(const Command& cmd, const std::vector<std::string>& argv);
 std::string help_text(const Command& cmd);
 
+/// Output files (options out, json, overlay, save-map whose value is not a DIR; "-" is
+/// stdout): main() checks that each can be written before the command runs, so a long
+/// computation does not end in "cannot write" (exit 1, one line naming the path).
+bool is_output_option(const OptionSpec& o);
+void check_outputs(const Command& cmd, const Args& a);
+
 /// Where the real test data lives for the benchmarks: $CHANGEDET_SHARED_DATA_DIR, else
 /// <tree>/../shared/data seen from the program (<tree>/build*/changedet).
 std::string shared_data_dir();

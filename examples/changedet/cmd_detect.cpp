@@ -44,8 +44,7 @@ int run(const Args& a) {
     opt.exclude_frame = a.get_int("exclude-frame");
     opt.exclusion = a.get_int("exclusion");
   }
-  const cv::Mat img = cv::imread(img_path, cv::IMREAD_COLOR);
-  CHANGEDET_IO_CHECK(!img.empty(), img_path << ": cannot read image");
+  const cv::Mat img = read_image_file(img_path, cv::IMREAD_COLOR);
   if (!gt_boxes.empty()) eval::clip_boxes(gt_boxes, img.cols, img.rows);
   const DetectionResult r = det.detect(img, opt);
 

@@ -27,8 +27,7 @@ int run(const Args& a) {
   MapFileReader map(a.get("map"));
   const BolcfLocalizer loc = BolcfLocalizer::load(map);
   const std::string path = a.get("image");
-  const cv::Mat img = cv::imread(path, cv::IMREAD_COLOR);
-  CHANGEDET_IO_CHECK(!img.empty(), path << ": cannot read the image");
+  const cv::Mat img = read_image_file(path, cv::IMREAD_COLOR);
   QueryStats st;
   const auto res = loc.localize(img, q, &st);
   Json out = Json::object();

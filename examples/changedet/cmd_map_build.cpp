@@ -11,6 +11,7 @@ namespace {
 int run(const Args& a) {
   ChangeDetectorOptions opt = options_from_args(a);
   if (a.flag("no-prior")) opt.learn_motion_prior = false;
+  if (a.flag("skip-unreadable")) opt.unreadable_frames = UnreadableFrames::Skip;
   // A vocabulary file carries the local-feature settings it was trained with: use them.
   std::shared_ptr<const Vocabulary> vocabulary;
   if (a.has("vocabulary"))
@@ -31,6 +32,12 @@ int run(const Args& a) {
   if (bar) bar->finish();
   if (st.vocabulary_trained_on_map)
     std::cerr << "map build: no --vocabulary given: the BoLCF vocabulary was trained on the map's own frames\n";
+  if (!st.skipped_frames.empty()) {
+    std::cerr << "map build: skipped " << st.skipped_frames.size() << " unreadable frame(s):";
+    for (std::size_t i = 0; i < st.skipped_frames.size() && i < 5; ++i) std::cerr << " " << st.skipped_frames[i].path;
+    if (st.skipped_frames.size() > 5) std::cerr << " ...";
+    std::cerr << " (the map's frames are the " << st.frames << " readable ones)\n";
+  }
   if (st.intrinsics_guessed)
     std::cerr << "map build: no calib.txt: assumed fx = fy = " << opt.focal_guess << " x image width\n";
   det.save(a.get("out"));
@@ -44,13 +51,14 @@ int run(const Args& a) {
 
 const Register reg({"map build",
                     "builds a view-sequence map file from a sequence folder",
-                    "--sequence DIR --out MAP [--vocabulary FILE] [--config YAML] [--set KEY=VALUE,...] [--no-prior]",
+                    "--sequence DIR --out MAP [--vocabulary FILE] [--config YAML] [--set KEY=VALUE,...] [--no-prior] [--skip-unreadable]",
                     {{"sequence", "DIR", "the map's images (sequence folder, KITTI, Malaga or video)", "", true},
                      {"out", "MAP", "map file to write (atomically)", "", true},
                      {"vocabulary", "FILE", "BoLCF vocabulary from `changedet vocab train` (else trained on the map)", "", false},
                      kConfigOption,
                      kSetOption,
-                     {"no-prior", "", "build without a motion prior (ablation)", "", false}},
+                     {"no-prior", "", "build without a motion prior (ablation)", "", false},
+                     {"skip-unreadable", "", "leave out frames whose image is missing or undecodable (default: fail)", "", false}},
                     0,
                     {},
                     run});

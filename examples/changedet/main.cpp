@@ -9,6 +9,8 @@
 #include <iostream>
 #include <unistd.h>
 
+#include <opencv2/core/utils/logger.hpp>
+
 #include "changedet/core.hpp"
 #include "cli.hpp"
 
@@ -115,6 +117,15 @@ std::string help_text(const Command& cmd) {
   return s;
 }
 
+bool is_output_option(const OptionSpec& o) {
+  return (o.name == "out" || o.name == "json" || o.name == "overlay" || o.name == "save-map") && o.value_name != "DIR";
+}
+
+void check_outputs(const Command& cmd, const Args& a) {
+  for (const auto& o : cmd.options)
+    if (is_output_option(o) && a.has(o.name) && a.get(o.name) != "-") check_writable(a.get(o.name));
+}
+
 std::string shared_data_dir() {
   if (const char* e = std::getenv("CHANGEDET_SHARED_DATA_DIR")) return e;
   std::error_code ec;
@@ -165,6 +176,9 @@ void overview() {
 
 int main(int argc, char** argv) {
   using namespace changedet::cli;
+  // OpenCV's own warnings would add lines to the one-line error of INTERFACES.md; its errors
+  // reach us as exceptions.
+  cv::utils::logging::setLogLevel(cv::utils::logging::LOG_LEVEL_ERROR);
   std::vector<std::string> args(argv + 1, argv + argc);
   if (args.empty() || args[0] == "--help" || args[0] == "-h" || args[0] == "help") {
     overview();
@@ -196,6 +210,7 @@ int main(int argc, char** argv) {
   }
   try {
     const Args parsed = parse(*cmd, rest);
+    check_outputs(*cmd, parsed);
     return cmd->run(parsed);
   } catch (const UsageError& e) {
     std::cerr << "changedet " << cmd->name << ": " << e.what() << "\n";
