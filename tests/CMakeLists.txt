@@ -3,6 +3,14 @@
 changedet_add_test(facade SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/cpp/test_facade.cpp
                    MODULES core egomotion motion_prior bolcf sbow evaluation sim)
 
+# Bad input at every entry point, and concurrent queries on one loaded map (issue #9,
+# docs/reliability.md); the concurrency test is what scripts/ci-tsan.sh runs under TSan.
+changedet_add_test(bad_input SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/cpp/test_bad_input.cpp
+                   MODULES core egomotion motion_prior bolcf sbow evaluation sim)
+changedet_add_test(crash_safe_save SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/cpp/test_crash_safe_save.cpp MODULES core)
+changedet_add_test(concurrency SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/cpp/test_concurrency.cpp
+                   MODULES core egomotion motion_prior bolcf sbow evaluation sim)
+
 # Python tests through ctest with the same interpreter the module was built for.
 if(CHANGEDET_BUILD_PYTHON)
   file(GLOB py_tests ${CMAKE_CURRENT_SOURCE_DIR}/python/test_*.py)

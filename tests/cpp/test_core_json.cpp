@@ -1,6 +1,7 @@
 #include <cmath>
 
 #include "changedet/core.hpp"
+#include "reliability.hpp"
 #include "test_util.hpp"
 
 using namespace changedet;
@@ -57,4 +58,6 @@ TEST_CASE("Json dump writes numbers that parse back exactly (fuzz finding)", "[c
   REQUIRE(Json(0.1).dump() == "0.1");
   REQUIRE(Json(-12.75).dump() == "-12.75");
   REQUIRE(Json(std::vector<double>{0.25, 3}).dump() == "[0.25,3]");
+  test::fixed("fuzz_json: Json::dump wrote 9 significant digits, so a dumped number could read back different; "
+              "now the shortest of 15-17 digits that reads back exactly");
 }

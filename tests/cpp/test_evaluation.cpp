@@ -2,6 +2,7 @@
 #include <fstream>
 
 #include "changedet/evaluation.hpp"
+#include "reliability.hpp"
 #include "test_util.hpp"
 
 using namespace changedet;
@@ -115,4 +116,6 @@ TEST_CASE("TaskSet::write keeps boxes and poses exact (fuzz finding)", "[evaluat
   REQUIRE(back.tasks[0].changes[0].x0 == t.changes[0].x0);
   REQUIRE(back.tasks[0].changes[0].x1 == t.changes[0].x1);
   REQUIRE(back.tasks[0].query_pose->to_row_major() == p);
+  test::fixed("fuzz_tasks: TaskSet::write could write a box that TaskSet::Read rejects (rounded to an empty box) "
+              "and rounded poses; tasks.json now keeps every number exactly");
 }

@@ -1,9 +1,5 @@
 // The facade on a small simulated loop: build, save/load, localize, detect, add_frames,
 // concurrent queries, and the evaluation driver against a random-likelihood baseline.
-#include <fcntl.h>
-#include <sys/file.h>
-#include <unistd.h>
-
 #include <algorithm>
 #include <fstream>
 #include <optional>
@@ -17,75 +13,32 @@
 
 #include "changedet/changedet.hpp"
 #include "changedet/sim.hpp"
+#include "facade_fixture.hpp"
 #include "test_util.hpp"
 
 using namespace changedet;
 
 namespace {
 
-// One small loop dataset and its map, shared by the test cases. ctest runs each test case
-// in its own process (two at a time), so they are made once under a file lock and reused.
+// The shared small loop and its map (facade_fixture.hpp: made once under a file lock).
 struct Dataset {
   std::string dir;
   int tasks = 0;
 };
 
-class FileLock {
- public:
-  explicit FileLock(const std::string& path) : fd_(::open(path.c_str(), O_RDWR | O_CREAT, 0644)) {
-    if (fd_ >= 0) ::flock(fd_, LOCK_EX);
-  }
-  ~FileLock() {
-    if (fd_ >= 0) ::close(fd_);
-  }
-
- private:
-  int fd_;
-};
-
-const std::string& shared_root() {
-  static const std::string root = [] {
-    const std::string r = std::string(CHANGEDET_TEST_TMP_DIR) + "/facade_shared";
-    std::filesystem::create_directories(r);
-    return r;
-  }();
-  return root;
-}
-
 const Dataset& dataset() {
   static const Dataset d = [] {
     Dataset out;
-    out.dir = shared_root() + "/loop";
-    FileLock lock(shared_root() + "/lock");
-    if (!std::filesystem::exists(out.dir + "/DONE")) {
-      std::filesystem::remove_all(out.dir);
-      sim::Options o;
-      o.width = 320;
-      o.height = 240;
-      o.fx = o.fy = 795.0 * 320 / 1024;
-      o.fps = 5;  // 1.8 m per frame: laps in few frames
-      o.exclusion = 60;
-      o.task_step = 10;
-      o.seed = 7;
-      const sim::Simulator probe(o);
-      o.frames = static_cast<int>(std::ceil(1.6 * probe.route_length() / (o.speed / o.fps)));
-      sim::simulate(o, out.dir);
-      std::ofstream(out.dir + "/DONE") << "ok\n";
-    }
+    out.dir = test::facade_dataset();
     out.tasks = static_cast<int>(eval::TaskSet::Read(out.dir + "/tasks.json").tasks.size());
     return out;
   }();
   return d;
 }
 
-ChangeDetectorOptions small_options() {
-  ChangeDetectorOptions o;
-  o.motion_prior.database_size = 2000;
-  o.motion_prior.rounds = 20;
-  o.motion_prior.words = 300;
-  o.bolcf.vocabulary.words = 4096;
-  return o;
-}
+const std::string& shared_root() { return test::facade_shared_root(); }
+ChangeDetectorOptions small_options() { return test::facade_small_options(); }
+using test::FileLock;
 
 }  // namespace
 

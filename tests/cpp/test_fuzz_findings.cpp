@@ -5,6 +5,7 @@
 #include <fstream>
 
 #include "changedet/changedet.hpp"
+#include "reliability.hpp"
 #include "test_util.hpp"
 
 using namespace changedet;
@@ -23,6 +24,7 @@ TEST_CASE("options files whose top level is not a mapping are an IoError, not an
   // An empty document sets nothing.
   std::ofstream(dir + "/empty.yaml") << "%YAML:1.0\n---\n";
   REQUIRE(read_options_file(dir + "/empty.yaml").localization.top_r == ChangeDetectorOptions().localization.top_r);
+  test::fixed("fuzz_options: an options file whose top level is a scalar or a list hit an OpenCV assertion (cv::Exception); now an IoError naming the file");
 }
 
 TEST_CASE("YAML files with a second document are refused before OpenCV's parser loops on them", "[fuzz]") {
@@ -48,6 +50,7 @@ TEST_CASE("YAML files with a second document are refused before OpenCV's parser 
   REQUIRE_THROWS_WITH(open_file_storage(dir + "/nul.yaml", "options file"), Catch::Contains("NUL"));
   REQUIRE_THROWS_WITH(open_file_storage(dir + "/ok.yaml", "options file", 10), Catch::Contains("larger than 10"));
   REQUIRE_THROWS_AS(open_file_storage(dir + "/absent.yaml", "options file"), IoError);
+  test::fixed("fuzz_options: OpenCV 4.6's YAML parser never returned on a second document or an indented top level (22 bytes); open_file_storage accepts one document in OpenCV's layout, at most 1 MiB, no NUL");
 }
 
 TEST_CASE("an empty key in a nested YAML mapping is an IoError, not OpenCV's std::length_error", "[fuzz]") {
@@ -56,6 +59,7 @@ TEST_CASE("an empty key in a nested YAML mapping is an IoError, not OpenCV's std
   std::ofstream(dir + "/o.yaml") << "%YAML:1.0\n---\nbolcf:\n   grid_cols: 9\n   : 9\n";
   REQUIRE_THROWS_WITH(read_options_file(dir + "/o.yaml"), Catch::Contains("o.yaml") && Catch::Contains("cannot parse"));
   REQUIRE_THROWS_AS(BolcfOptions::from_config_file(dir + "/o.yaml"), IoError);
+  test::fixed("fuzz_options: OpenCV 4.6's YAML parser let std::length_error out on an empty key in a nested mapping; now an IoError");
 }
 
 TEST_CASE("projection_seed takes every 64-bit integer and refuses larger ones", "[fuzz]") {
@@ -69,6 +73,7 @@ TEST_CASE("projection_seed takes every 64-bit integer and refuses larger ones", 
     INFO(bad);
     REQUIRE_THROWS_AS(set_option(o, "projection_seed", bad), std::invalid_argument);
   }
+  test::fixed("fuzz_options: projection_seed 1e20 was cast to uint64 (undefined behaviour, UBSan); values beyond 2^64-1, fractions and negatives are refused");
 }
 
 TEST_CASE("local feature options refuse non-finite numbers a map could not store", "[fuzz]") {
@@ -85,6 +90,7 @@ TEST_CASE("local feature options refuse non-finite numbers a map could not store
   f.model = "m.onnx";
   f.patch_scales = {NAN};
   REQUIRE_THROWS_WITH(f.check(), Catch::Contains("patch_scales"));
+  test::fixed("fuzz_options: a NaN or Inf local-feature mean/scale/patch scale was accepted and made a map that could not be loaded (JSON null); refused");
 }
 
 TEST_CASE("negative bolcf seed and max_train_descriptors are refused, not wrapped", "[fuzz]") {
@@ -93,6 +99,7 @@ TEST_CASE("negative bolcf seed and max_train_descriptors are refused, not wrappe
   std::ofstream(dir + "/b.yaml") << "%YAML:1.0\n---\nbolcf:\n   max_train_descriptors: -5\n";
   REQUIRE_THROWS_WITH(BolcfOptions::from_config_file(dir + "/a.yaml"), Catch::Contains("seed"));
   REQUIRE_THROWS_WITH(read_options_file(dir + "/b.yaml"), Catch::Contains("max_train_descriptors"));
+  test::fixed("fuzz_options: a negative bolcf seed or max_train_descriptors wrapped to a huge unsigned value; refused");
 }
 
 TEST_CASE("XML options files are refused before OpenCV's XML parser sees them", "[fuzz]") {
@@ -109,4 +116,5 @@ TEST_CASE("XML options files are refused before OpenCV's XML parser sees them", 
   std::ofstream(dir + "/o.json") << "{\"R\": 6, \"bolcf\": {\"grid_cols\": 7}}\n";
   REQUIRE(read_options_file(dir + "/o.json").localization.top_r == 6);
   REQUIRE(read_options_file(dir + "/o.json").bolcf.features.grid_cols == 7);
+  test::fixed("fuzz_options: OpenCV 4.6's XML parser dereferenced a null pointer on '<?xml version=' (14 bytes, SEGV); options files are YAML or JSON, XML is refused");
 }
