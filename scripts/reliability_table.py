@@ -37,6 +37,24 @@ def read_log(tree):
     return tests
 
 
+REPO = os.path.realpath(os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+PYTEST_TMP = re.compile(r"/tmp/pytest-of-[^/]+/pytest-\d+/[^/\s]+")
+TEMP_NAME = re.compile(r"\.tmp\.\d+\.\d+\.\d+")
+
+
+def normalise(text, tree):
+    """Paths that differ between trees and runs, written the same way: <build>/ for the tree's
+    folder, <tmp>/ for a pytest temp folder, paths in the source tree relative to it."""
+    text = text.replace(os.path.realpath(tree) + "/", "<build>/").replace(os.path.abspath(tree) + "/", "<build>/")
+    text = PYTEST_TMP.sub("<tmp>", text)
+    text = TEMP_NAME.sub(".tmp.<pid>.<n>.<r>", text)  # write_file_atomically's temp names
+    return text.replace(REPO + "/", "")
+
+
+def shorten(text, n=150):
+    return text if len(text) <= n else text[:n - 3] + "..."
+
+
 def sanitizer(tree):
     try:
         for line in open(os.path.join(tree, "CMakeCache.txt"), encoding="utf-8"):
@@ -123,10 +141,11 @@ def main(argv):
     for tree, lab, tests in runs:
         for name, passed, out in tests:
             failed_any |= not passed
-            for line in out.splitlines():
+            for line in normalise(out, tree).splitlines():
                 m = re.match(r"\[tried\] (.*?) \| (.*?) \| (.*)$", line.strip())
                 if m:
                     entry, what, outcome = m.groups()
+                    outcome = shorten(outcome)
                     key = (interface(name, entry), entry)
                     cell = rows.setdefault(key, collections.OrderedDict()).setdefault((what, outcome), set())
                     tests_of[(key, what, outcome)] = name

@@ -12,7 +12,9 @@
 
 namespace changedet::test {
 
-inline std::string one_line(std::string s, std::size_t max = 150) {
+// Long enough for any message; scripts/reliability_table.py shortens outcomes after writing
+// run-specific paths the same way (so the rows of different trees compare equal).
+inline std::string one_line(std::string s, std::size_t max = 600) {
   for (auto& c : s)
     if (c == '\n' || c == '|') c = ' ';
   if (s.size() > max) s = s.substr(0, max - 3) + "...";
@@ -25,7 +27,7 @@ inline void tried(const std::string& entry, const std::string& input, const std:
 }
 
 /// Records that the test just checked the fix of a finding (listed in docs/reliability.md).
-inline void fixed(const std::string& finding) { std::cout << "[fixed] " << one_line(finding, 300) << std::endl; }
+inline void fixed(const std::string& finding) { std::cout << "[fixed] " << one_line(finding, 600) << std::endl; }
 
 /// Requires `f` to throw E (exactly this type or a subclass) with a message containing
 /// `needle`, and records it. Any other exception (a cv::Exception leaking out, say) fails.

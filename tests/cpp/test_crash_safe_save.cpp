@@ -118,9 +118,6 @@ TEST_CASE("crash-safe save: SIGKILL in the middle of writing a map leaves the ol
       const auto left = temps_of(path);
       REQUIRE(left.size() == 1);
       REQUIRE(left[0] == temp);
-      test::tried("MapFileWriter::write", "SIGKILL with the temp file at " + std::to_string(seen) + " of " +
-                                              std::to_string(new_size) + " bytes",
-                  "old map intact (same bytes, CRCs check); temp left behind");
     } else {
       // The kill came after the rename (or never): the new map is whole.
       const MapFileReader r(path);
@@ -139,6 +136,11 @@ TEST_CASE("crash-safe save: SIGKILL in the middle of writing a map leaves the ol
             << std::endl;
   // Most kills must land in the write itself, or the test did not test anything.
   REQUIRE(mid_write + after_write >= kills / 2);
+  // One line for the table (the byte counts at each kill vary from run to run; they are above).
+  test::tried("MapFileWriter::write",
+              std::to_string(kills) + " SIGKILLs of a child saving a 32 MiB map over a 1 MiB one, at random points",
+              "after every kill before the rename: the old map's bytes unchanged, every CRC checks, the killed "
+              "writer's temp the only one left");
   // The last dead writer's temp is still there; the next save removes it and leaves none.
   REQUIRE_FALSE(temps_of(path).empty());
   const std::size_t stale = temps_of(path).size();

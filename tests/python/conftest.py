@@ -59,8 +59,8 @@ def tried():
 def pytest_terminal_summary(terminalreporter):
     for entry, what, outcome in _TRIED:
         outcome = outcome.replace("|", " ")
-        if len(outcome) > 150:
-            outcome = outcome[:147] + "..."
+        if len(outcome) > 600:  # scripts/reliability_table.py shortens it after normalising paths
+            outcome = outcome[:597] + "..."
         terminalreporter.write_line(f"[tried] {entry} | {what} | {outcome}")
     for finding in _FIXED:
         terminalreporter.write_line(f"[fixed] {finding}")
