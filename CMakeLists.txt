@@ -67,6 +67,11 @@ if(CHANGEDET_BUILD_TESTS)
   include(Catch)
   add_library(changedet_catch_main OBJECT tests/cpp/catch_main.cpp)
   target_link_libraries(changedet_catch_main PUBLIC Catch2::Catch2)
+  # GCC 12 with the sanitizers warns (-Wmaybe-uninitialized) inside libstdc++'s <regex>, which
+  # Catch2's main instantiates: 28 lines of CI log about code that is not ours.
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+    target_compile_options(changedet_catch_main PRIVATE -Wno-maybe-uninitialized)
+  endif()
 endif()
 
 # Components: every folder of src/ with a CMakeLists.txt is one (see cmake/ChangedetHelpers.cmake).
