@@ -40,9 +40,13 @@ void check_open(const std::string& path, std::size_t file_size) {
       fuzz::expect(v2.size == s.size, "second view differs");
     }
   }
+  // A name the file does not have: libFuzzer reads this string's comparisons and writes it
+  // into inputs (CI run of 0afef69 found a map with a section of exactly this name).
+  std::string absent("\x01no such section", 16);
+  while (names.count(absent)) absent += '~';
   bool threw = false;
   try {
-    r.view(std::string("\x01no such section", 16));
+    r.view(absent);
   } catch (const IoError&) {
     threw = true;
   }
