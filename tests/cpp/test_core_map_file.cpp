@@ -39,6 +39,30 @@ TEST_CASE("crc32 matches the standard check value", "[core][map]") {
   REQUIRE(crc32(s + 4, 5, crc32(s, 4)) == 0xCBF43926u);
 }
 
+TEST_CASE("crc32 equals the bitwise definition at every length, alignment and split", "[core][map]") {
+  // The definition, one bit at a time (reflected IEEE 802.3 polynomial), against the
+  // eight-bytes-a-step implementation.
+  const auto bitwise = [](const std::uint8_t* p, std::size_t n, std::uint32_t crc) {
+    crc = ~crc;
+    for (std::size_t i = 0; i < n; ++i) {
+      crc ^= p[i];
+      for (int k = 0; k < 8; ++k) crc = (crc & 1) ? 0xEDB88320u ^ (crc >> 1) : crc >> 1;
+    }
+    return ~crc;
+  };
+  std::vector<std::uint8_t> buf(300);
+  std::uint32_t x = 12345;
+  for (auto& b : buf) b = static_cast<std::uint8_t>((x = x * 1103515245u + 12345u) >> 24);
+  for (std::size_t start = 0; start < 9; ++start)
+    for (std::size_t n = 0; start + n <= buf.size(); n += (n < 40 ? 1 : 37)) {
+      INFO("start " << start << ", length " << n);
+      const std::uint32_t want = bitwise(buf.data() + start, n, 0);
+      REQUIRE(crc32(buf.data() + start, n) == want);
+      const std::size_t half = n / 3;  // continuing a previous value
+      REQUIRE(crc32(buf.data() + start + half, n - half, crc32(buf.data() + start, half)) == want);
+    }
+}
+
 TEST_CASE("map file round-trips sections", "[core][map]") {
   const std::string dir = test::temp_dir("map_roundtrip");
   const std::string path = dir + "/a.map";
