@@ -41,6 +41,12 @@ else()
 endif()
 if(CHANGEDET_SANITIZE)
   add_compile_options(-fsanitize=${CHANGEDET_SANITIZE} -fno-omit-frame-pointer -fno-sanitize-recover=all)
+  # GCC 12's instrumented code makes -Wmaybe-uninitialized fire inside libstdc++'s <regex>
+  # (Catch2's main, the sequence readers): false positives about code that is not ours, 14-28
+  # lines per CI run. The Release build keeps the warning.
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+    add_compile_options(-Wno-maybe-uninitialized)
+  endif()
   add_link_options(-fsanitize=${CHANGEDET_SANITIZE})
 endif()
 if(CHANGEDET_BUILD_FUZZERS)
@@ -67,11 +73,6 @@ if(CHANGEDET_BUILD_TESTS)
   include(Catch)
   add_library(changedet_catch_main OBJECT tests/cpp/catch_main.cpp)
   target_link_libraries(changedet_catch_main PUBLIC Catch2::Catch2)
-  # GCC 12 with the sanitizers warns (-Wmaybe-uninitialized) inside libstdc++'s <regex>, which
-  # Catch2's main instantiates: 28 lines of CI log about code that is not ours.
-  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
-    target_compile_options(changedet_catch_main PRIVATE -Wno-maybe-uninitialized)
-  endif()
 endif()
 
 # Components: every folder of src/ with a CMakeLists.txt is one (see cmake/ChangedetHelpers.cmake).
