@@ -653,7 +653,7 @@ class ChangeDetector {
                                    << " images (resize it: the motion prior compares positions in map pixels)");
   }
   static void check_top_r(int top_r, const char* what) {
-    CHANGEDET_CHECK(top_r >= 0, what << " must be >= 1 (0 = the map's R), got " << top_r);
+    CHANGEDET_CHECK(top_r >= 0, what << " must be >= 1, or 0 for the map's R; got " << top_r);
   }
 
   static bool allowed(int frame, const DetectOptions& o) {

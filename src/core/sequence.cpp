@@ -53,8 +53,6 @@ bool parse_numbers(const std::string& line, std::vector<double>& out) {
   return true;
 }
 
-cv::Mat imread_checked(const std::string& file, int flags) { return read_image_file(file, flags); }
-
 std::uint32_t be32(const std::uint8_t* p) {
   return (std::uint32_t(p[0]) << 24) | (std::uint32_t(p[1]) << 16) | (std::uint32_t(p[2]) << 8) | p[3];
 }
@@ -289,7 +287,7 @@ std::unique_ptr<Sequence> Sequence::Open(const std::string& path) {
 const Frame& ImageFileSequence::frame(std::size_t i) const { return frame_at(frames_, i, dir_); }
 
 cv::Mat ImageFileSequence::load_image(std::size_t i, int flags) const {
-  return imread_checked(frame(i).image_path, flags);
+  return read_image_file(frame(i).image_path, flags);
 }
 
 // ---------------------------------------------------------------------------------------
