@@ -88,6 +88,19 @@ for t in "${targets[@]}"; do
   echo "$line" | tee -a "$BUILD/fuzz_summary.txt"
   if [ "$rc" -ne 0 ] || [ "$findings" -ne 0 ]; then
     grep -E 'ERROR|SUMMARY|changedet fuzz finding|runtime error|Test unit written' "$log" | head -n 8 >&2 || true
+    # CI keeps only its output, not build-fuzz/findings/: print each finding (up to 8 KiB)
+    # as base64, so it can be replayed from the log (base64 -d > FILE).
+    for f in "$BUILD/findings/$t-"*; do
+      [ -f "$f" ] || continue
+      bytes=$(stat -c %s "$f")
+      if [ "$bytes" -le 8192 ]; then
+        echo "ci-fuzz: $(basename "$f") ($bytes bytes), base64:" >&2
+        base64 -w 76 "$f" >&2
+        echo "ci-fuzz: end of $(basename "$f")" >&2
+      else
+        echo "ci-fuzz: $(basename "$f") is $bytes bytes (not printed)" >&2
+      fi
+    done
   fi
 done
 

@@ -1,5 +1,6 @@
 #include "changedet/core/file_storage.hpp"
 
+#include <algorithm>
 #include <fstream>
 #include <iterator>
 
@@ -78,6 +79,18 @@ cv::FileStorage open_file_storage(const std::string& path, const std::string& wh
   CHANGEDET_IO_CHECK(text.compare(start, 1, "<") != 0,
                      path << ": XML " << what << "s are not read (OpenCV's XML parser is not safe on malformed "
                           << "files); write it as YAML or JSON");
+  // OpenCV 4.6's base64 reader (FileStorage::Impl::parseBase64, behind "$base64$" strings in
+  // JSON and YAML and YAML's !!binary / !^binary tags) never returns on some malformed
+  // blocks (fuzz_options finding, CI run of f44c03d: an unterminated "$base64$" string
+  // followed by spaces and a number, 47 bytes). Options files hold no binary blocks, so
+  // none is passed to it.
+  for (const char* marker : {"$base64$", "!!binary", "!^binary"}) {
+    const std::size_t at = text.find(marker);
+    CHANGEDET_IO_CHECK(at == std::string::npos,
+                       path << ":" << 1 + std::count(text.begin(), text.begin() + static_cast<std::ptrdiff_t>(at), '\n')
+                            << ": " << what << "s hold no binary blocks ('" << marker
+                            << "' is not read: OpenCV's base64 reader is not safe on malformed blocks)");
+  }
   if (text.compare(start, 5, "%YAML") == 0) check_yaml_layout(text, path);
   cv::FileStorage fs;
   try {

@@ -417,6 +417,13 @@ MalagaSequence::MalagaSequence(const std::string& dir) : ImageFileSequence(dir) 
     if (line.empty() || line[0] == '%' || line.find_first_not_of(" \t\r") == std::string::npos) continue;
     CHANGEDET_IO_CHECK(parse_numbers(line, v) && v.size() >= 11,
                        gps.string() << ":" << lineno << ": expected at least 11 numbers");
+    // strtod takes "inf", "nan" and overflows to HUGE_VAL; a huge finite value overflows in
+    // the interpolation below (fuzz_sequence finding: "-0.0001e308000" made a non-finite pose).
+    for (const std::size_t k : {std::size_t(0), std::size_t(8), std::size_t(9), std::size_t(10)}) {
+      CHANGEDET_IO_CHECK(std::isfinite(v[k]) && std::abs(v[k]) <= 1e15,
+                         gps.string() << ":" << lineno << ": field " << k + 1 << " (time or local position) is "
+                                      << v[k] << ", not a finite number within +-1e15");
+    }
     // Local X (east), Y (north), Z (up) -> camera-style world: x right(east), y down, z forward(north).
     fixes.emplace_back(v[0], Eigen::Vector3d(v[8], -v[10], v[9]));
   }

@@ -2,7 +2,10 @@
 // Each finding's input is also kept under tests/fuzz/regressions/<target>/ and replayed by
 // the "fuzz-replay: <target>" tests.
 #include <cmath>
+#include <filesystem>
 #include <fstream>
+
+#include <opencv2/imgcodecs.hpp>
 
 #include "changedet/changedet.hpp"
 #include "reliability.hpp"
@@ -117,4 +120,56 @@ TEST_CASE("XML options files are refused before OpenCV's XML parser sees them", 
   REQUIRE(read_options_file(dir + "/o.json").localization.top_r == 6);
   REQUIRE(read_options_file(dir + "/o.json").bolcf.features.grid_cols == 7);
   test::fixed("fuzz_options: OpenCV 4.6's XML parser dereferenced a null pointer on '<?xml version=' (14 bytes, SEGV); options files are YAML or JSON, XML is refused");
+}
+
+TEST_CASE("binary blocks in options files are refused before OpenCV's base64 reader loops on them", "[fuzz]") {
+  // Found by fuzz_options in CI (run of f44c03d) and again locally: OpenCV 4.6's parseBase64
+  // never returns on these 47 bytes (an unterminated "$base64$" string, then spaces and a number).
+  const std::string dir = test::temp_dir("fuzz_findings_base64");
+  std::ofstream(dir + "/hang.json") << "{\"p\":\"$base64$          1.5000000000000000e-01\n";
+  std::ofstream(dir + "/b64.json") << "{\n  \"R\": 5,\n  \"bolcf\": { \"patch_scales\": [ \"$base64$AAAA\" ] }\n}\n";
+  std::ofstream(dir + "/b64.yaml") << "%YAML:1.0\nR: 5\nbolcf:\n  patch_scales: [ \"$base64$AAAA\" ]\n";
+  std::ofstream(dir + "/binary.yaml") << "%YAML:1.0\nR: 5\np: !!binary |\n  1.5000000000000000e-01\n";
+  std::ofstream(dir + "/binary2.yaml") << "%YAML:1.0\nR: 5\np: !^binary |\n  AAAA\n";
+  for (const char* f : {"/hang.json", "/b64.json", "/b64.yaml", "/binary.yaml", "/binary2.yaml"}) {
+    INFO(f);
+    REQUIRE_THROWS_WITH(read_options_file(dir + f), Catch::Contains(f + 1) && Catch::Contains("no binary blocks"));
+    REQUIRE_THROWS_AS(BolcfOptions::from_config_file(dir + f), IoError);
+    test::tried("read_options_file", std::string("options file with a binary block (") + (f + 1) + ")",
+                "IoError naming the file and line");
+  }
+  REQUIRE_THROWS_WITH(read_options_file(dir + "/binary.yaml"), Catch::Contains("binary.yaml:3:"));
+  // The words base64 or binary (in a comment here) are not a block.
+  std::ofstream(dir + "/ok.yaml") << "%YAML:1.0\nR: 5  # no base64, no !binary\n";
+  REQUIRE(read_options_file(dir + "/ok.yaml").localization.top_r == 5);
+  test::fixed("fuzz_options: OpenCV 4.6's base64 reader never returned on an unterminated \"$base64$\" string (47 bytes, a timeout that failed CI); options files with $base64$, !!binary or !^binary are refused before OpenCV sees them");
+}
+
+TEST_CASE("Malaga GPS files with non-finite or huge fields are refused, not turned into non-finite poses", "[fuzz]") {
+  // Found by fuzz_sequence (a local 7-minute run): strtod reads "-0.0001e308000" as -inf and
+  // the GPS reader interpolated it into the frames' poses.
+  const std::string dir = test::temp_dir("fuzz_findings_malaga_gps");
+  const std::string img_dir = dir + "/malaga-urban-dataset-extract-07_rectified_1024x768_Images";
+  std::filesystem::create_directories(img_dir);
+  for (int i = 0; i < 3; ++i)
+    cv::imwrite(img_dir + cv::format("/img_CAMERA1_%.6f_left.jpg", 1261230000.0 + 0.05 * i),
+                cv::Mat(32, 32, CV_8UC1, cv::Scalar::all(40 * i)));
+  const std::string gps_file = dir + "/malaga-urban-dataset-extract-07_all-sensors_GPS.txt";
+  const auto write_gps = [&](const std::string& bad_x) {
+    std::ofstream gps(gps_file);
+    gps << "% Time Lat Lon Alt fix #sats speed dir LocalX LocalY LocalZ rawlog_ID\n";
+    gps << "1261229999.9 36.7 -4.4 50 1 8 10 0 " << bad_x << " 0 0 0\n";
+    gps << "1261230000.3 36.7 -4.4 50 1 8 10 0 0 4 0 1\n";
+  };
+  for (const char* bad : {"-0.0001e308000", "inf", "nan", "1e300"}) {
+    INFO(bad);
+    write_gps(bad);
+    REQUIRE_THROWS_WITH(Sequence::Open(dir), Catch::Contains("GPS.txt:2: field 9") && Catch::Contains("finite"));
+    test::tried("Sequence::Open (Malaga)", std::string("GPS LocalX ") + bad, "IoError naming the file, line and field");
+  }
+  write_gps("1.5");
+  const auto seq = Sequence::Open(dir);
+  REQUIRE(seq->has_poses());
+  for (std::size_t i = 0; i < seq->size(); ++i) REQUIRE(seq->frame(i).pose->finite());
+  test::fixed("fuzz_sequence: a Malaga GPS field of -inf, NaN or 1e300 (strtod's overflow) was interpolated into non-finite frame poses; time and local position fields must be finite within +-1e15");
 }
