@@ -125,6 +125,10 @@ class MotionVocabulary : public MotionAnomalyTest {
 
   /// An empty vocabulary (size() == 0): every motion is anomalous.
   MotionVocabulary();
+  /// Bounds of Tm (pixels of a reference_width-wide image): threshold_px stays a finite,
+  /// positive number for every image width.
+  static constexpr double kMinTm = 1e-6;
+  static constexpr double kMaxTm = 1e6;
   /// Words in pixels of an image `image_width` columns wide; `tm` in pixels of a
   /// `reference_width`-wide image. Throws std::invalid_argument on non-finite words or
   /// bad widths/threshold.

@@ -142,7 +142,9 @@ void MotionPriorOptions::check() const {
   CHANGEDET_CHECK(database_size >= 2, "MotionPriorOptions.database_size must be >= 2, got " << database_size);
   CHANGEDET_CHECK(rounds >= 1, "MotionPriorOptions.rounds must be >= 1, got " << rounds);
   CHANGEDET_CHECK(words >= 1, "MotionPriorOptions.words must be >= 1, got " << words);
-  CHANGEDET_CHECK(std::isfinite(tm) && tm >= 0, "MotionPriorOptions.tm must be >= 0 (0 = calibrated), got " << tm);
+  CHANGEDET_CHECK(tm == 0 || (tm >= MotionVocabulary::kMinTm && tm <= MotionVocabulary::kMaxTm),
+                  "MotionPriorOptions.tm must be 0 (calibrated) or in [" << MotionVocabulary::kMinTm << ", "
+                                                                          << MotionVocabulary::kMaxTm << "] px, got " << tm);
   CHANGEDET_CHECK(std::isfinite(tm_false_alarm) && tm_false_alarm > 0 && tm_false_alarm < 1,
                   "MotionPriorOptions.tm_false_alarm must be in (0, 1), got " << tm_false_alarm);
   CHANGEDET_CHECK(calibration_features >= 1, "MotionPriorOptions.calibration_features must be >= 1, got 0");
@@ -267,7 +269,8 @@ MotionVocabulary::MotionVocabulary(std::vector<MotionFeature> words, int image_w
     : words_(std::move(words)), image_width_(image_width), tm_(tm), reference_width_(reference_width) {
   CHANGEDET_CHECK(image_width > 0, "MotionVocabulary: image_width must be > 0, got " << image_width);
   CHANGEDET_CHECK(reference_width > 0, "MotionVocabulary: reference_width must be > 0, got " << reference_width);
-  CHANGEDET_CHECK(std::isfinite(tm) && tm > 0, "MotionVocabulary: tm must be a positive number, got " << tm);
+  CHANGEDET_CHECK(tm >= kMinTm && tm <= kMaxTm,
+                  "MotionVocabulary: tm must be in [" << kMinTm << ", " << kMaxTm << "] px, got " << tm);
   for (std::size_t i = 0; i < words_.size(); ++i)
     CHANGEDET_CHECK(words_[i].finite(), "MotionVocabulary: word " << i << " is not finite");
   if (words_.empty()) return;
@@ -358,7 +361,10 @@ MotionVocabulary MotionVocabulary::from_bytes(const std::uint8_t* data, std::siz
   const int ref_width = r.get_i32();
   const double tm = r.get_f64();
   CHANGEDET_IO_CHECK(width > 0 && ref_width > 0, context << ": bad image widths " << width << ", " << ref_width);
-  CHANGEDET_IO_CHECK(std::isfinite(tm) && tm > 0, context << ": bad threshold Tm " << tm);
+  // Bounded, not only positive: Tm 2e307 made threshold_px overflow to inf for wider images
+  // (fuzz_map_sections finding).
+  CHANGEDET_IO_CHECK(tm >= kMinTm && tm <= kMaxTm,
+                     context << ": bad threshold Tm " << tm << " (expected " << kMinTm << ".." << kMaxTm << " px)");
   const std::size_t n = r.get_count(16, "motion words");
   std::vector<MotionFeature> words(n);
   for (std::size_t i = 0; i < n; ++i) {

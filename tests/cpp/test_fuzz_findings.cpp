@@ -2,6 +2,7 @@
 // Each finding's input is also kept under tests/fuzz/regressions/<target>/ and replayed by
 // the "fuzz-replay: <target>" tests.
 #include <cmath>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 
@@ -172,4 +173,28 @@ TEST_CASE("Malaga GPS files with non-finite or huge fields are refused, not turn
   REQUIRE(seq->has_poses());
   for (std::size_t i = 0; i < seq->size(); ++i) REQUIRE(seq->frame(i).pose->finite());
   test::fixed("fuzz_sequence: a Malaga GPS field of -inf, NaN or 1e300 (strtod's overflow) was interpolated into non-finite frame poses; time and local position fields must be finite within +-1e15");
+}
+
+TEST_CASE("a motion vocabulary's Tm is bounded so that its threshold stays finite and positive at every width", "[fuzz]") {
+  // Found by fuzz_map_sections (a local 7-minute run): a stored Tm of 2.2e307 passed the
+  // "finite and > 0" check and threshold_px(4096) overflowed to inf (nothing anomalous, ever).
+  const std::vector<MotionFeature> words = {MotionFeature(1.f, 2.f, 3.f, 4.f)};
+  for (const double tm : {2.2e307, 1e-300, 1e6 * 1.0001}) {
+    INFO(tm);
+    const MotionVocabulary good(words, 160, 10.0, 1024);
+    std::vector<std::uint8_t> bytes = good.to_bytes();
+    // Patch the f64 Tm behind magic, version and the two widths.
+    std::memcpy(bytes.data() + 16, &tm, sizeof tm);
+    REQUIRE_THROWS_WITH(MotionVocabulary::from_bytes(bytes.data(), bytes.size(), "mv"), Catch::Contains("bad threshold Tm"));
+    REQUIRE_THROWS_AS(MotionVocabulary(words, 160, tm, 1024), std::invalid_argument);
+    test::tried("MotionVocabulary::from_bytes", "Tm " + std::to_string(tm), "IoError: bad threshold Tm");
+  }
+  for (const double tm : {MotionVocabulary::kMinTm, MotionVocabulary::kMaxTm}) {
+    const MotionVocabulary v(words, 160, tm, 1024);
+    for (const int w : {1, 640, 16384, 1 << 30}) {
+      const double t = v.threshold_px(w);
+      REQUIRE((std::isfinite(t) && t > 0));
+    }
+  }
+  test::fixed("fuzz_map_sections: a motion vocabulary with Tm 2.2e307 (finite, positive) loaded and its threshold overflowed to inf at 4096 px; Tm is bounded to [1e-6, 1e6] px on load, in MotionVocabulary and in MotionPriorOptions");
 }

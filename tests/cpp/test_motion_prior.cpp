@@ -93,6 +93,8 @@ TEST_CASE("options are checked and name the bad field", "[motion_prior]") {
   bad([](MotionPriorOptions& b) { b.words = 0; }, "words");
   bad([](MotionPriorOptions& b) { b.tm = -1; }, "tm");
   bad([](MotionPriorOptions& b) { b.tm = std::nan(""); }, "tm");
+  bad([](MotionPriorOptions& b) { b.tm = 2e307; }, "tm");   // threshold_px would overflow
+  bad([](MotionPriorOptions& b) { b.tm = 1e-300; }, "tm");  // and underflow to 0
   bad([](MotionPriorOptions& b) { b.tm_false_alarm = 0; }, "tm_false_alarm");
   bad([](MotionPriorOptions& b) { b.tm_false_alarm = 1; }, "tm_false_alarm");
   bad([](MotionPriorOptions& b) { b.calibration_features = 0; }, "calibration_features");
