@@ -5,6 +5,7 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <utility>
 
 #include <opencv2/imgcodecs.hpp>
 
@@ -179,15 +180,17 @@ TEST_CASE("a motion vocabulary's Tm is bounded so that its threshold stays finit
   // Found by fuzz_map_sections (a local 7-minute run): a stored Tm of 2.2e307 passed the
   // "finite and > 0" check and threshold_px(4096) overflowed to inf (nothing anomalous, ever).
   const std::vector<MotionFeature> words = {MotionFeature(1.f, 2.f, 3.f, 4.f)};
-  for (const double tm : {2.2e307, 1e-300, 1e6 * 1.0001}) {
-    INFO(tm);
+  for (const auto& [tm, label] : {std::pair<double, const char*>{2.2e307, "Tm 2.2e307 (overflows)"},
+                                   {1e-300, "Tm 1e-300 (underflows)"},
+                                   {1.0001e6, "Tm 1.0001e6 (just above the bound)"}}) {
+    INFO(label);
     const MotionVocabulary good(words, 160, 10.0, 1024);
     std::vector<std::uint8_t> bytes = good.to_bytes();
     // Patch the f64 Tm behind magic, version and the two widths.
     std::memcpy(bytes.data() + 16, &tm, sizeof tm);
     REQUIRE_THROWS_WITH(MotionVocabulary::from_bytes(bytes.data(), bytes.size(), "mv"), Catch::Contains("bad threshold Tm"));
     REQUIRE_THROWS_AS(MotionVocabulary(words, 160, tm, 1024), std::invalid_argument);
-    test::tried("MotionVocabulary::from_bytes", "Tm " + std::to_string(tm), "IoError: bad threshold Tm");
+    test::tried("MotionVocabulary::from_bytes", label, "IoError: bad threshold Tm");
   }
   for (const double tm : {MotionVocabulary::kMinTm, MotionVocabulary::kMaxTm}) {
     const MotionVocabulary v(words, 160, tm, 1024);
