@@ -331,16 +331,31 @@ KittiSequence::KittiSequence(const std::string& dir) : ImageFileSequence(dir) {
   if (!fs::is_directory(images, ec)) images = root / "image_l";
   CHANGEDET_IO_CHECK(fs::is_directory(images, ec), dir << ": no image_0/ or image_l/ folder");
   const auto files = list_images(images);
+  // times.txt (optional): one time stamp in seconds a line, one line an image. It used to be
+  // read with `>>`, which stopped silently at the first bad line, and any count mismatch fell
+  // back to frame numbers: a wrong time base nobody was told about.
   std::vector<double> times;
-  {
-    std::ifstream tin((root / "times.txt").string());
-    double t;
-    while (tin >> t) times.push_back(t);
+  const std::string times_file = (root / "times.txt").string();
+  if (fs::exists(times_file, ec)) {
+    std::ifstream tin(times_file);
+    CHANGEDET_IO_CHECK(tin, times_file << ": cannot open time stamps file");
+    std::string line;
+    std::vector<double> v;
+    int lineno = 0;
+    while (std::getline(tin, line)) {
+      ++lineno;
+      if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
+      CHANGEDET_IO_CHECK(parse_numbers(line, v) && v.size() == 1 && std::isfinite(v[0]),
+                         times_file << ":" << lineno << ": expected one finite time stamp (seconds)");
+      times.push_back(v[0]);
+    }
+    CHANGEDET_IO_CHECK(times.size() == files.size(),
+                       times_file << ": " << times.size() << " time stamps for " << files.size() << " images");
   }
   for (std::size_t i = 0; i < files.size(); ++i) {
     Frame f;
     f.index = static_cast<int>(i);
-    f.timestamp = times.size() == files.size() ? times[i] : static_cast<double>(i);
+    f.timestamp = times.empty() ? static_cast<double>(i) : times[i];
     f.image_path = files[i];
     frames_.push_back(std::move(f));
   }

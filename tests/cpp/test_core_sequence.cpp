@@ -67,6 +67,32 @@ TEST_CASE("sequence folder: images, poses.txt and calib.txt, loaded lazily", "[c
   }
 }
 
+TEST_CASE("KITTI layout: times.txt gives the time stamps, one finite number per image", "[core][sequence]") {
+  const std::string dir = test::temp_dir("seq_kitti_times");
+  fs::create_directories(dir + "/image_0");
+  for (int i = 0; i < 3; ++i)
+    cv::imwrite(dir + cv::format("/image_0/%06d.png", i), cv::Mat(24, 32, CV_8UC1, cv::Scalar::all(60 * i)));
+  std::ofstream(dir + "/calib.txt") << "P0: 700 0 16 0 0 700 12 0 0 0 1 0\n";
+  // Without times.txt the time stamps are the frame numbers.
+  REQUIRE(Sequence::Open(dir)->frame(2).timestamp == 2.0);
+  std::ofstream(dir + "/times.txt") << "0.000000e+00\n1.036330e-01\n\n2.072660e-01\n";
+  const auto seq = Sequence::Open(dir);
+  REQUIRE(seq->kind() == "kitti");
+  REQUIRE(seq->frame(1).timestamp == Approx(0.103633));
+  REQUIRE(seq->frame(2).timestamp == Approx(0.207266));
+  SECTION("a time stamp that is not one finite number names file and line") {
+    for (const char* bad : {"0.2 0.3", "x", "inf", "1e400"}) {
+      INFO(bad);
+      std::ofstream(dir + "/times.txt") << "0\n" << bad << "\n0.3\n";
+      REQUIRE_THROWS_WITH(Sequence::Open(dir), Catch::Contains("times.txt:2"));
+    }
+  }
+  SECTION("the count must match the images (it fell back to frame numbers silently)") {
+    std::ofstream(dir + "/times.txt") << "0\n0.1\n";
+    REQUIRE_THROWS_WITH(Sequence::Open(dir), Catch::Contains("2 time stamps for 3 images"));
+  }
+}
+
 TEST_CASE("Sequence::Open refuses what it cannot read", "[core][sequence]") {
   const std::string dir = test::temp_dir("seq_bad");
   REQUIRE_THROWS_AS(Sequence::Open(dir), IoError);
