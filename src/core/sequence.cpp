@@ -53,6 +53,24 @@ bool parse_numbers(const std::string& line, std::vector<double>& out) {
   return true;
 }
 
+// Calls fn(lineno, numbers) for every line of a text file of numbers, skipping blank lines and
+// lines starting with `comment` (0: none). A line with a token that is not a number is an
+// IoError "file:line: <expected>"; fn checks the count and values with the same message.
+template <typename Fn>
+void for_each_number_line(const std::string& file, const char* what, char comment, const char* expected, Fn&& fn) {
+  std::ifstream in(file);
+  CHANGEDET_IO_CHECK(in, file << ": cannot open " << what);
+  std::string line;
+  std::vector<double> v;
+  int lineno = 0;
+  while (std::getline(in, line)) {
+    ++lineno;
+    if (line.find_first_not_of(" \t\r") == std::string::npos || (comment && line[0] == comment)) continue;
+    CHANGEDET_IO_CHECK(parse_numbers(line, v), file << ":" << lineno << ": " << expected);
+    fn(lineno, v);
+  }
+}
+
 std::uint32_t be32(const std::uint8_t* p) {
   return (std::uint32_t(p[0]) << 24) | (std::uint32_t(p[1]) << 16) | (std::uint32_t(p[2]) << 8) | p[3];
 }
@@ -221,22 +239,15 @@ cv::Mat read_image_file(const std::string& file, int flags) {
 }
 
 std::vector<Pose> read_poses_file(const std::string& file) {
-  std::ifstream in(file);
-  CHANGEDET_IO_CHECK(in, file << ": cannot open poses file");
   std::vector<Pose> poses;
-  std::string line;
-  std::vector<double> v;
-  int lineno = 0;
-  while (std::getline(in, line)) {
-    ++lineno;
-    if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
-    CHANGEDET_IO_CHECK(parse_numbers(line, v) && v.size() == 12,
-                       file << ":" << lineno << ": expected 12 numbers (row-major 3x4 pose)");
+  const char* expected = "expected 12 numbers (row-major 3x4 pose)";
+  for_each_number_line(file, "poses file", 0, expected, [&](int lineno, const std::vector<double>& v) {
+    CHANGEDET_IO_CHECK(v.size() == 12, file << ":" << lineno << ": " << expected);
     std::array<double, 12> a{};
     std::copy(v.begin(), v.end(), a.begin());
     for (double x : a) CHANGEDET_IO_CHECK(std::isfinite(x), file << ":" << lineno << ": non-finite number");
     poses.push_back(Pose::from_row_major(a));
-  }
+  });
   return poses;
 }
 
@@ -337,18 +348,11 @@ KittiSequence::KittiSequence(const std::string& dir) : ImageFileSequence(dir) {
   std::vector<double> times;
   const std::string times_file = (root / "times.txt").string();
   if (fs::exists(times_file, ec)) {
-    std::ifstream tin(times_file);
-    CHANGEDET_IO_CHECK(tin, times_file << ": cannot open time stamps file");
-    std::string line;
-    std::vector<double> v;
-    int lineno = 0;
-    while (std::getline(tin, line)) {
-      ++lineno;
-      if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
-      CHANGEDET_IO_CHECK(parse_numbers(line, v) && v.size() == 1 && std::isfinite(v[0]),
-                         times_file << ":" << lineno << ": expected one finite time stamp (seconds)");
+    const char* expected = "expected one finite time stamp (seconds)";
+    for_each_number_line(times_file, "time stamps file", 0, expected, [&](int lineno, const std::vector<double>& v) {
+      CHANGEDET_IO_CHECK(v.size() == 1 && std::isfinite(v[0]), times_file << ":" << lineno << ": " << expected);
       times.push_back(v[0]);
-    }
+    });
     CHANGEDET_IO_CHECK(times.size() == files.size(),
                        times_file << ": " << times.size() << " time stamps for " << files.size() << " images");
   }
@@ -421,17 +425,10 @@ MalagaSequence::MalagaSequence(const std::string& dir) : ImageFileSequence(dir) 
     if (n.size() > 8 && n.compare(n.size() - 8, 8, "_GPS.txt") == 0) gps = it->path();
   }
   if (gps.empty()) return;
-  std::ifstream in(gps.string());
-  CHANGEDET_IO_CHECK(in, gps.string() << ": cannot open GPS file");
   std::vector<std::pair<double, Eigen::Vector3d>> fixes;
-  std::string line;
-  std::vector<double> v;
-  int lineno = 0;
-  while (std::getline(in, line)) {
-    ++lineno;
-    if (line.empty() || line[0] == '%' || line.find_first_not_of(" \t\r") == std::string::npos) continue;
-    CHANGEDET_IO_CHECK(parse_numbers(line, v) && v.size() >= 11,
-                       gps.string() << ":" << lineno << ": expected at least 11 numbers");
+  const char* expected = "expected at least 11 numbers";
+  for_each_number_line(gps.string(), "GPS file", '%', expected, [&](int lineno, const std::vector<double>& v) {
+    CHANGEDET_IO_CHECK(v.size() >= 11, gps.string() << ":" << lineno << ": " << expected);
     // strtod takes "inf", "nan" and overflows to HUGE_VAL; a huge finite value overflows in
     // the interpolation below (fuzz_sequence finding: "-0.0001e308000" made a non-finite pose).
     for (const std::size_t k : {std::size_t(0), std::size_t(8), std::size_t(9), std::size_t(10)}) {
@@ -441,7 +438,7 @@ MalagaSequence::MalagaSequence(const std::string& dir) : ImageFileSequence(dir) 
     }
     // Local X (east), Y (north), Z (up) -> camera-style world: x right(east), y down, z forward(north).
     fixes.emplace_back(v[0], Eigen::Vector3d(v[8], -v[10], v[9]));
-  }
+  });
   if (fixes.size() < 2) return;
   std::sort(fixes.begin(), fixes.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
   const auto position_at = [&](double t) {
