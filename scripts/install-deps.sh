@@ -7,7 +7,7 @@ packages=(
   build-essential cmake pkg-config
   libopencv-dev libeigen3-dev libflann-dev
   catch2 pybind11-dev python3-dev python3-numpy python3-pytest python3-matplotlib
-  opencv-doc libonnx-testdata
+  opencv-doc libonnx-testdata python3-opencv
 )
 if [ "${CHANGEDET_WITH_CLANG:-0}" = 1 ]; then
   packages+=(clang libclang-rt-14-dev)
