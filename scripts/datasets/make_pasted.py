@@ -5,7 +5,7 @@ for `changedet evaluate --dataset DIR` (INTERFACES.md, "Sequence folder" and "ta
     /usr/bin/python3 scripts/datasets/make_pasted.py --out OUT_DIR --source kitti [--sequence 1|2]
         [--step N] [--seed S] [--shared ../shared/data] [--force]
     /usr/bin/python3 scripts/datasets/make_pasted.py --out OUT_DIR --source gardenspoint
-        [--seed S] [--shared ../shared/data] [--force]
+        [--query-size own|map] [--seed S] [--shared ../shared/data] [--force]
 
 --source kitti writes OUT_DIR/kitti_seq1 and OUT_DIR/kitti_seq2 (only one with --sequence) from
 kitti-vo-mini/KITTI_sequence_N: the map is the sequence's 51 frames (images/, poses.txt as it is,
@@ -14,7 +14,8 @@ with objects pasted in, "exclusion": 1 (a query's own frame and its two neighbou
 of its map) and "query_frame" = the frame index.
 --source gardenspoint writes OUT_DIR itself from gardenspoint-mini: the map is the 10 night
 images ref/0..9.jpg (images/000000.jpg ..., copied as they are), the queries are the 10 day
-images query/0..9.jpg with objects pasted in (query/000000.png ..., each at its own size),
+images query/0..9.jpg with objects pasted in (query/000000.png ..., at their own size 960x540,
+or with --query-size map resized to the map's 640x360 first, which `changedet evaluate` needs),
 "exclusion": 0 and "query_frame" = the index of the night pair.
 
 Objects are crops of the photos OpenCV ships in Debian's opencv-doc
@@ -253,7 +254,7 @@ def make_kitti(shared, out_dir, sequence, seed, step, photos, force):
     finish(out_dir, 1, tasks, info, meta, f"{len(frames)} map frames {size[1]}x{size[0]} grey")
 
 
-def make_gardenspoint(shared, out_dir, seed, photos, force):
+def make_gardenspoint(shared, out_dir, seed, photos, force, query_size="own"):
     src = shared / "gardenspoint-mini"
     refs = sorted((src / "ref").glob("*.jpg"), key=lambda p: int(p.stem))
     days = {int(p.stem): p for p in (src / "query").glob("*.jpg")}
@@ -277,6 +278,8 @@ def make_gardenspoint(shared, out_dir, seed, photos, force):
         frame = cv2.imread(str(day), cv2.IMREAD_COLOR)
         if frame is None:
             raise SystemExit(f"make_pasted: cannot read {day}")
+        if query_size == "map" and frame.shape[:2] != map_size:
+            frame = cv2.resize(frame, (map_size[1], map_size[0]), interpolation=cv2.INTER_AREA)
         query_sizes.add(f"{frame.shape[1]}x{frame.shape[0]}")
         img, boxes, objs = paste_objects(rng, frame, photos)
         name = f"query/{i:06d}.png"
@@ -284,7 +287,7 @@ def make_gardenspoint(shared, out_dir, seed, photos, force):
         tasks.append({"query": name, "query_frame": i, "changes": boxes})
         info.append({"query": name, "source_day": f"query/{day.name}", "night_pair": f"ref/{p.name}",
                      "objects": objs})
-    meta = {"source": "gardenspoint-mini", "seed": seed}
+    meta = {"source": "gardenspoint-mini", "seed": seed, "query_size": query_size}
     finish(out_dir, 0, tasks, info, meta,
            f"{len(refs)} map frames {map_size[1]}x{map_size[0]} (night), queries {', '.join(sorted(query_sizes))} (day)")
 
@@ -297,6 +300,10 @@ def main(argv=None):
     ap.add_argument("--shared", default=str(default_shared()), help="the shared data folder (default ../shared/data)")
     ap.add_argument("--sequence", type=int, choices=[1, 2], help="kitti: make only this sequence (default both)")
     ap.add_argument("--step", type=int, default=1, help="kitti: every STEP-th frame is a query (default 1)")
+    ap.add_argument("--query-size", choices=["own", "map"], default="own",
+                    help="gardenspoint: keep the day images at their own size (960x540, default) or "
+                         "resize them to the map's (640x360) before pasting; `changedet evaluate` "
+                         "needs queries of the map's size")
     ap.add_argument("--force", action="store_true", help="replace a previous output in --out")
     a = ap.parse_args(argv)
     if a.seed < 0:
@@ -312,7 +319,7 @@ def main(argv=None):
         for s in ([a.sequence] if a.sequence else [1, 2]):
             make_kitti(shared, out / f"kitti_seq{s}", s, a.seed, a.step, photos, a.force)
     else:
-        make_gardenspoint(shared, out, a.seed, photos, a.force)
+        make_gardenspoint(shared, out, a.seed, photos, a.force, a.query_size)
     return 0
 
 

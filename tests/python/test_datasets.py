@@ -166,6 +166,12 @@ def test_pasted_gardenspoint(shared_data, tmp_path):
     assert check_boxes(a, d, 10) > 0
     day = cv2.imread(str(src / "query" / "0.jpg"))
     assert cv2.imread(str(a / d["tasks"][0]["query"])).shape == day.shape  # queries keep their size
+    # --query-size map: the day images resized to the map's size first (`changedet evaluate` needs it)
+    c = tmp_path / "c"
+    make("make_pasted.py", "--out", c, "--source", "gardenspoint", "--query-size", "map", "--shared", shared_data)
+    dc = read_tasks(c)
+    assert check_boxes(c, dc, 10) > 0
+    assert {cv2.imread(str(c / t["query"])).shape for t in dc["tasks"]} == {cv2.imread(str(maps[0])).shape}
 
 
 def find_cli():
