@@ -65,6 +65,62 @@ RankResult merged_rank_iair(const std::vector<std::vector<ScoredFeature>>& featu
 double task_iair(const std::vector<ScoredFeature>& features, const std::vector<Box>& boxes,
                  const RankOptions& options = {});
 
+// ---- Quality measures (docs/evaluation.md "Quality measures") ----
+
+/// The best possible IAIR for `boxes` boxes: n / H_n with H_n = 1 + 1/2 + ... + 1/n
+/// (every box's best feature above all other features, the boxes taking ranks 1..n).
+/// 0 boxes give 0 (as merged_rank_iair's IAIR); a negative count throws std::invalid_argument.
+double ideal_iair(int boxes);
+
+/// Median of the merged ranks of all boxes of all tasks (RankResult::box_ranks, boxes
+/// without a feature included at their rank); the mean of the two middle ranks for an even
+/// count. NaN when there are no boxes.
+double median_box_rank(const RankResult& ranks);
+
+/// ROC AUC of the likelihood: positives are the features inside any ground-truth box of
+/// their own task (Box::contains, x0/y0 inclusive, x1/y1 exclusive, as merged_rank_iair),
+/// negatives all other features, of all tasks together. Computed as the Mann-Whitney
+/// statistic with mid-ranks, so a tie between a positive and a negative counts 1/2:
+/// 1 = every positive above every negative, 0.5 = chance (or all scores equal), 0 = inverted.
+/// NaN when there are no positives or no negatives (the AUC is undefined; print it as such).
+/// Throws std::invalid_argument when the task counts differ or a likelihood is not finite.
+double feature_auc(const std::vector<std::vector<ScoredFeature>>& features,
+                   const std::vector<std::vector<Box>>& boxes);
+
+/// A detected change region of a query image and its score (higher = more likely a change).
+struct ScoredRegion {
+  Box box;
+  float score = 0;
+  int features = 0;  ///< features the region was made from (informational; not used by region_metrics)
+};
+
+struct RegionMetrics {
+  double ap = 0;                  ///< area under the interpolated precision-recall curve
+  double best_f1 = 0;             ///< best F1 over all score thresholds
+  double best_f1_threshold = 0;   ///< regions with score >= this give best_f1 (NaN when best_f1 is 0)
+  double precision_at_best = 0;   ///< precision and recall at that threshold
+  double recall_at_best = 0;
+  int regions = 0;                ///< regions of all tasks
+  int boxes = 0;                  ///< ground-truth boxes of all tasks
+};
+
+/// Region detection quality over a dataset. The regions of all tasks are merged and sorted
+/// by score, descending; equal scores keep task order, then the order within the task (a
+/// stable sort). In that order each region is matched greedily: among the ground-truth boxes
+/// of its own task not yet matched, the one of highest IoU (Box::iou; the first on equal
+/// IoU); the region is a true positive when that IoU >= `iou`, and the box is then matched.
+/// Otherwise it is a false positive, so a second detection of an already matched box is one.
+/// AP (VOC 2010+ "all points"): precision after each region, made non-increasing from the
+/// right (each precision replaced by the largest at any later position), summed over the
+/// recall steps (1 / boxes at each true positive). Best F1 = max over thresholds of
+/// 2 P R / (P + R); a threshold is the score of the last region included, and a tie group
+/// of equal scores is included whole (cuts are only made between different scores); among
+/// equal F1 the highest threshold wins. No ground-truth boxes: ap = best_f1 = 0 (and the
+/// threshold NaN). Throws std::invalid_argument when the task counts differ, a score is
+/// not finite, or `iou` is not in (0, 1].
+RegionMetrics region_metrics(const std::vector<std::vector<ScoredRegion>>& regions,
+                             const std::vector<std::vector<Box>>& boxes, double iou);
+
 struct PriorEffect {
   int tasks = 0;       ///< tasks with at least one box
   int better = 0;      ///< with-prior IAIR strictly smaller

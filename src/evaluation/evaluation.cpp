@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <numeric>
+#include <utility>
 
 namespace changedet::eval {
 
@@ -143,6 +144,132 @@ RankResult merged_rank_iair(const std::vector<std::vector<ScoredFeature>>& featu
 double task_iair(const std::vector<ScoredFeature>& features, const std::vector<Box>& boxes,
                  const RankOptions& options) {
   return merged_rank_iair({features}, {boxes}, options).iair;
+}
+
+double ideal_iair(int boxes) {
+  CHANGEDET_CHECK(boxes >= 0, "ideal_iair: box count must be >= 0, got " << boxes);
+  if (boxes == 0) return 0.0;
+  double harmonic = 0;
+  for (int k = 1; k <= boxes; ++k) harmonic += 1.0 / k;
+  return boxes / harmonic;
+}
+
+double median_box_rank(const RankResult& ranks) {
+  std::vector<double> all;
+  for (const auto& task : ranks.box_ranks) all.insert(all.end(), task.begin(), task.end());
+  if (all.empty()) return std::nan("");
+  std::sort(all.begin(), all.end());
+  const std::size_t n = all.size();
+  return n % 2 ? all[n / 2] : 0.5 * (all[n / 2 - 1] + all[n / 2]);
+}
+
+double feature_auc(const std::vector<std::vector<ScoredFeature>>& features,
+                   const std::vector<std::vector<Box>>& boxes) {
+  CHANGEDET_CHECK(features.size() == boxes.size(),
+                  "feature_auc: " << features.size() << " feature lists for " << boxes.size() << " box lists");
+  // (likelihood, positive) of every feature, sorted ascending for the rank sum.
+  std::vector<std::pair<float, bool>> all;
+  for (std::size_t t = 0; t < features.size(); ++t) {
+    for (const auto& f : features[t]) {
+      CHANGEDET_CHECK(std::isfinite(f.likelihood), "feature_auc: non-finite likelihood in task " << t);
+      const bool inside = std::any_of(boxes[t].begin(), boxes[t].end(),
+                                      [&](const Box& b) { return b.contains(f.x, f.y); });
+      all.emplace_back(f.likelihood, inside);
+    }
+  }
+  std::sort(all.begin(), all.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+  double positives = 0, rank_sum = 0;
+  for (std::size_t i = 0; i < all.size();) {
+    std::size_t j = i;
+    while (j < all.size() && all[j].first == all[i].first) ++j;
+    const double mid = 0.5 * (double(i + 1) + double(j));  // ranks i+1..j share their mean
+    for (std::size_t k = i; k < j; ++k) {
+      if (all[k].second) {
+        positives += 1;
+        rank_sum += mid;
+      }
+    }
+    i = j;
+  }
+  const double negatives = double(all.size()) - positives;
+  if (positives == 0 || negatives == 0) return std::nan("");
+  return (rank_sum - positives * (positives + 1) / 2) / (positives * negatives);
+}
+
+RegionMetrics region_metrics(const std::vector<std::vector<ScoredRegion>>& regions,
+                             const std::vector<std::vector<Box>>& boxes, double iou) {
+  CHANGEDET_CHECK(regions.size() == boxes.size(),
+                  "region_metrics: " << regions.size() << " region lists for " << boxes.size() << " box lists");
+  CHANGEDET_CHECK(iou > 0 && iou <= 1, "region_metrics: iou must be in (0, 1], got " << iou);
+  RegionMetrics m;
+  struct Ref {
+    float score;
+    std::size_t task, index;
+  };
+  std::vector<Ref> order;
+  for (std::size_t t = 0; t < regions.size(); ++t) {
+    m.boxes += static_cast<int>(boxes[t].size());
+    for (std::size_t i = 0; i < regions[t].size(); ++i) {
+      CHANGEDET_CHECK(std::isfinite(regions[t][i].score),
+                      "region_metrics: non-finite score of region " << i << " of task " << t);
+      order.push_back({regions[t][i].score, t, i});
+    }
+  }
+  m.regions = static_cast<int>(order.size());
+  m.best_f1_threshold = std::nan("");
+  if (m.boxes == 0) return m;
+  // Built in task, index order, so the stable sort breaks score ties by task, then index.
+  std::stable_sort(order.begin(), order.end(), [](const Ref& a, const Ref& b) { return a.score > b.score; });
+
+  std::vector<std::vector<bool>> matched(boxes.size());
+  for (std::size_t t = 0; t < boxes.size(); ++t) matched[t].assign(boxes[t].size(), false);
+  std::vector<bool> hit(order.size(), false);
+  for (std::size_t k = 0; k < order.size(); ++k) {
+    const Box& r = regions[order[k].task][order[k].index].box;
+    const auto& gt = boxes[order[k].task];
+    auto& used = matched[order[k].task];
+    double best = -1;
+    std::size_t best_j = 0;
+    for (std::size_t j = 0; j < gt.size(); ++j) {
+      if (used[j]) continue;
+      const double v = r.iou(gt[j]);
+      if (v > best) {
+        best = v;
+        best_j = j;
+      }
+    }
+    if (best >= iou) {
+      used[best_j] = true;
+      hit[k] = true;
+    }
+  }
+
+  const double n_boxes = m.boxes;
+  std::vector<double> precision(order.size()), recall(order.size());
+  double tp = 0;
+  for (std::size_t k = 0; k < order.size(); ++k) {
+    if (hit[k]) tp += 1;
+    precision[k] = tp / double(k + 1);
+    recall[k] = tp / n_boxes;
+    // A threshold is possible only after the last region of a tie group.
+    const bool group_end = k + 1 == order.size() || order[k + 1].score != order[k].score;
+    if (group_end && tp > 0) {
+      const double f1 = 2 * precision[k] * recall[k] / (precision[k] + recall[k]);
+      if (f1 > m.best_f1) {
+        m.best_f1 = f1;
+        m.best_f1_threshold = order[k].score;
+        m.precision_at_best = precision[k];
+        m.recall_at_best = recall[k];
+      }
+    }
+  }
+  // Interpolate: precision made non-increasing from the right, then summed over recall steps.
+  double running_max = 0;
+  for (std::size_t k = order.size(); k-- > 0;) {
+    running_max = std::max(running_max, precision[k]);
+    if (hit[k]) m.ap += running_max / n_boxes;
+  }
+  return m;
 }
 
 PriorEffect prior_effect(const std::vector<std::vector<ScoredFeature>>& with_prior,
