@@ -19,6 +19,15 @@ int run(const Args& a) {
   }
   DetectOptions opt;
   opt.use_motion_prior = !a.flag("no-prior");
+  if (a.has("scorer")) {
+    try {
+      opt.scorer = parse_scorer(a.get("scorer"));
+    } catch (const std::invalid_argument& e) {
+      throw UsageError(std::string("--scorer: ") + e.what());
+    }
+  }
+  // --no-prior keeps its meaning with the default scorer: the paper's L without the prior.
+  if (a.flag("no-prior") && !opt.scorer) opt.scorer = Scorer::PaperNoPrior;
   std::string img_path = a.get("image");
   std::vector<Box> gt_boxes;
   if (a.has("tasks")) {
@@ -62,6 +71,16 @@ int run(const Args& a) {
     feats.push_back(j);
   }
   out["features"] = feats;
+  Json regions = Json::array();
+  for (const auto& g : r.regions) {
+    Json j = Json::object();
+    j["box"] = std::vector<double>{g.box.x0, g.box.y0, g.box.x1, g.box.y1};
+    j["score"] = g.score;
+    j["features"] = g.features;
+    regions.push_back(j);
+  }
+  out["regions"] = regions;
+  out["scorer"] = scorer_name(r.scorer);
   out["references"] = r.references;
   Json loc = Json::array();
   for (const auto& q : r.localization) {
@@ -73,27 +92,33 @@ int run(const Args& a) {
   out["localization"] = loc;
   out["ms"] = timings_json(r.ms);
 
-  if (a.has("overlay")) sbow::write_overlay_png(a.get("overlay"), img, r.features, gt_boxes);
+  if (a.has("overlay")) sbow::write_overlay_png(a.get("overlay"), img, r.features, gt_boxes, {}, r.regions);
   if (a.has("json")) out.write_file(a.get("json"));
   if (a.get("json") != "-") {
     std::cout << img_path << ": " << r.features.size() << " features scored against keyframes";
     for (int k : r.references) std::cout << " " << k;
-    std::cout << " in " << r.ms.at("total") << " ms\n";
+    std::cout << " in " << r.ms.at("total") << " ms (scorer " << scorer_name(r.scorer) << ", " << r.regions.size()
+              << " change regions)\n";
   }
   return 0;
 }
 
 const Register reg({"detect",
                     "per-feature change likelihoods of an image against a map; overlay picture",
-                    "--map MAP (--image IMG | --tasks FILE --task N) [--json FILE] [--overlay PNG] [--top R] [--no-prior]",
+                    "--map MAP (--image IMG | --tasks FILE --task N) [--json FILE] [--overlay PNG] [--top R] [--scorer NAME] "
+                    "[--no-prior]",
                     {{"map", "MAP", "map file built by `changedet map build`", "", true},
                      {"image", "IMG", "query image", "", false},
                      {"tasks", "FILE", "take the query, exclusion and boxes from this tasks.json ...", "", false},
                      {"task", "N", "... task number N (0-based)", "", false},
-                     {"json", "FILE", "write features, references and timings as JSON ('-' = stdout)", "", false},
+                     {"json", "FILE", "write features, regions, references and timings as JSON ('-' = stdout)", "", false},
                      {"overlay", "PNG", "write a heatmap of the likelihoods over the image", "", false},
                      {"top", "R", "reference images retrieved (default: the map's R)", "", false},
-                     {"no-prior", "", "score without the motion prior", "", false},
+                     {"scorer", "NAME",
+                      "verified (= default: geometry-verified, calibrated per query, pooled), paper (SPEC.md's L), "
+                      "paper_noprior, random",
+                      "", false},
+                     {"no-prior", "", "the paper's L without the motion prior (= --scorer paper_noprior)", "", false},
                      {"exclude-frame", "F", "leave map frames near F out (loop-closure protocol)", "", false},
                      {"exclusion", "E", "frames each side of --exclude-frame left out", "400", false}},
                     0,

@@ -60,6 +60,24 @@ int run(const Args& a) {
     for (int b : eo.sweep_bits)
       if (b < 16 || b > 256) throw UsageError("--sweep-bits: B must be in [16, 256], got " + std::to_string(b));
   }
+  if (a.has("scorers")) {
+    std::stringstream ss(a.get("scorers"));
+    std::string tok;
+    while (std::getline(ss, tok, ',')) {
+      const bool known = tok == "flow_difference" || tok == "median_background" || [&] {
+        try {
+          parse_scorer(tok);
+          return true;
+        } catch (const std::invalid_argument&) {
+          return false;
+        }
+      }();
+      if (!known)
+        throw UsageError("--scorers: unknown scorer '" + tok +
+                         "' (verified, default, paper, paper_noprior, random, flow_difference, median_background)");
+      eo.scorers.push_back(tok);
+    }
+  }
   if (a.has("sweep-keyframe-step")) eo.sweep_keyframe_step = parse_int_list(a.get("sweep-keyframe-step"), "sweep-keyframe-step");
   Progress bar("evaluate", tasks.tasks.size());
   std::unique_ptr<Progress> sweep_bar;
@@ -83,13 +101,30 @@ int run(const Args& a) {
   if (a.has("json")) j.write_file(a.get("json"));
   if (a.get("json") != "-") {
     std::cout << std::fixed << std::setprecision(3) << "tasks " << rep.tasks << ", boxes " << rep.boxes << "\n"
-              << "IAIR " << rep.iair << " (without motion prior " << rep.iair_without_motion_prior << ")\n"
+              << "scorer " << rep.scorer << ": IAIR " << rep.iair << " (ideal " << rep.iair_ideal << ", x"
+              << rep.iair / std::max(rep.iair_ideal, 1e-9) << "), AUC " << rep.auc << ", AP30 " << rep.ap30
+              << ", AP50 " << rep.ap50 << "\n"
+              << "paper scorer: IAIR " << rep.iair_paper << " (without motion prior " << rep.iair_without_motion_prior
+              << ")\n"
               << "motion prior better in " << rep.prior_effect.better << "/" << rep.prior_effect.tasks
               << " tasks (share " << rep.prior_effect.better_share << ")\n"
               << "localization top1 " << rep.localization.top1 << " top2 " << rep.localization.top2 << " top5 "
               << rep.localization.top5 << " top10 " << rep.localization.top10 << ", median top-1 error "
               << rep.localization.median_top1_error_m << " m\n";
     for (const auto& [k, v] : rep.ms_per_query) std::cout << "ms per query, " << k << ": " << v << "\n";
+    if (rep.scorers.size() > 1) {
+      std::cout << "scorer              IAIR/ideal   median rank   AUC     AP30    AP50    best F1   ms\n";
+      for (const auto& row : rep.scorers) {
+        if (!row.available) {
+          std::cout << std::left << std::setw(20) << row.name << std::right << "n/a: " << row.note << "\n";
+          continue;
+        }
+        std::cout << std::left << std::setw(20) << row.name << std::right << std::setw(10)
+                  << row.iair / std::max(row.iair_ideal, 1e-9) << std::setw(14) << row.median_box_rank << std::setw(8)
+                  << row.auc << std::setw(8) << row.regions30.ap << std::setw(8) << row.regions50.ap << std::setw(10)
+                  << row.regions30.best_f1 << std::setw(9) << row.ms << "\n";
+      }
+    }
     for (const auto& [r, v] : rep.iair_vs_r) std::cout << "R " << r << ": IAIR " << v << "\n";
     for (const auto& row : rep.iair_vs_bits)
       std::cout << "B " << row.bits << ": IAIR " << row.iair << " (without motion prior " << row.iair_without_motion_prior
@@ -109,7 +144,7 @@ int run(const Args& a) {
 const Register reg({"evaluate",
                     "runs the paper's protocol on a dataset with tasks",
                     "--dataset DIR [--tasks FILE] [--json FILE] [--map MAP] [--config YAML] [--radius M] [--sweep-r LIST] "
-                    "[--sweep-bits LIST] [--sweep-keyframe-step LIST]",
+                    "[--sweep-bits LIST] [--sweep-keyframe-step LIST] [--scorers LIST]",
                     {{"dataset", "DIR", "sequence folder with tasks.json (e.g. from `changedet simulate`)", "", true},
                      {"tasks", "FILE", "tasks file (default DIR/tasks.json)", "", false},
                      {"json", "FILE", "write the results as JSON ('-' = stdout)", "", false},
@@ -122,6 +157,10 @@ const Register reg({"evaluate",
                      {"radius", "M", "a retrieved frame within M metres of the query is correct", "10", false},
                      {"max-tasks", "N", "evaluate the first N tasks only", "", false},
                      {"sweep-r", "LIST", "also report IAIR for these R, e.g. 1,2,5,10", "", false},
+                     {"scorers", "LIST",
+                      "also compare these scorers on the same localization and points (JSON key scorers): verified, "
+                      "default, paper, paper_noprior, random, flow_difference, median_background",
+                      "", false},
                      {"sweep-bits", "LIST",
                       "also report IAIR with/without the motion prior for these B (16..256), e.g. 16,32,64,128,256; "
                       "same tasks and references, SBoW features re-extracted from DIR's images once",

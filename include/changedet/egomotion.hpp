@@ -68,7 +68,7 @@ struct EgoMotionOptions {
 
   // --- keyframes
   KeyframeMode keyframe_mode = KeyframeMode::EveryN;
-  int keyframe_step = 10;          ///< N for EveryN
+  int keyframe_step = 5;           ///< N for EveryN (SPEC.md: 10; docs/scoring.md: 5 measured better)
   double keyframe_min_survival = 0.3;  ///< TrackSurvival: new keyframe below this share
   double keyframe_max_rotation_deg = 10;  ///< TrackSurvival: new keyframe after this much
                                           ///< rotation since the last one (0 = off)

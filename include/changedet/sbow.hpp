@@ -185,6 +185,9 @@ class FeatureExtractor {
                             const ExtractorOptions& options = {});
   /// gray or BGR uint8 image. The float SIFT descriptors are returned when asked.
   ImageFeatures extract(const cv::Mat& image, cv::Mat* sift_descriptors = nullptr) const;
+  /// SIFT descriptors and codes of the image at given upright keypoints (x, y, scale = sigma);
+  /// image_width/height are set, frame is -1.
+  ImageFeatures describe(const cv::Mat& image, const std::vector<Keypoint>& keypoints) const;
   const RandomProjection& projection() const { return projection_; }
   const ExtractorOptions& options() const { return options_; }
 
@@ -240,6 +243,10 @@ struct FeatureScore {
   int reference = -1;          ///< position of its keyframe in the reference list
   int reference_frame = -1;    ///< that keyframe's frame index
   int reference_feature = -1;  ///< the matched feature inside that keyframe
+  /// Verified scorer: no reference with a geometric model sees this place (its predicted
+  /// position lies outside every such reference image), so nothing speaks for or against a
+  /// change there; the feature gets the query's median cost.
+  bool unobserved = false;
 };
 
 struct ScoreStats {
@@ -258,20 +265,137 @@ std::vector<FeatureScore> score(const ImageFeatures& query, const std::vector<co
                                 const MotionAnomalyTest* prior, const ScorerOptions& options = {},
                                 ScoreStats* stats = nullptr);
 
+// ---- The verified scorer (changedet's default) -----------------------------------------
+
+/// Parameters of score_verified. Lengths are fractions of the query image's width, so one
+/// setting serves every image size.
+struct VerifiedScorerOptions {
+  int k = 10;                      ///< global Hamming neighbours searched for tentative matches
+  double ratio = 0.85;             ///< tentative match: best in a reference < ratio * second best there
+  double max_match_bits = 0.30;    ///< tentative match: Hamming <= this share of B
+  int min_inliers = 12;            ///< a reference with fewer geometric inliers is not used
+  int ransac_iterations = 300;     ///< at most, for the fundamental matrix
+  double reference_inlier_share = 0.3;  ///< references with fewer than this share of the best one's inliers are left out
+  double epipolar = 0.004;         ///< inlier / candidate: distance to the epipolar line <= this * width
+  int flow_neighbours = 8;         ///< inliers whose displacements predict a feature's position
+  double search_radius = 0.02;     ///< candidates within this * width of the predicted position ...
+  double max_search_radius = 0.08; ///< ... widened by the neighbours' disagreement, up to this
+  double scale_tolerance = 1.0;    ///< candidates within this many octaves of the predicted scale
+  double support_radius = 0.05;    ///< neighbours within this * width pool their evidence
+  int support_neighbours = 16;     ///< at most this many of them (the nearest)
+  double support_weight = 0.7;     ///< value = (1 - w) * own + w * mean of the neighbours'
+  double paper_weight = 0.25;      ///< score = pooled cost + this * pooled paper L
+  bool support_fill = true;        ///< missing neighbours count as the query's median (else: mean of those found)
+  bool probes = true;              ///< detect: add_probe_points before scoring
+  int max_probes = 4000;           ///< at most this many probe points per query
+  double probe_inlier_share = 0.8; ///< probes from references with >= this share of the best one's inliers
+  int probe_min_inliers = 30;      ///< ... and at least this many (and a moving camera)
+  void check() const;              ///< throws std::invalid_argument naming the bad field
+};
+
+/// What score_verified did per query.
+struct VerifiedScoreStats {
+  std::size_t query_features = 0;
+  std::size_t references_used = 0;     ///< references with a geometric model
+  std::size_t tentative_matches = 0;   ///< over all references
+  std::size_t inliers = 0;             ///< over all references
+  std::size_t verified = 0;            ///< features with a candidate at their predicted position
+  bool static_camera = false;          ///< no reference moved: costs are the median over references
+  double cost_median = 0, cost_scale = 0;  ///< median and 1.4826 * MAD of the observed features' costs
+  double ms_geometry = 0;  ///< detect_verified: fitting the references' geometry
+  double ms_probes = 0;    ///< detect_verified: placing and describing probe points
+  double ms_paper = 0;     ///< the paper's L term
+  double ms_total = 0;
+};
+
+/// changedet's change score (docs/scoring.md). For every reference: tentative matches (best
+/// Hamming neighbour in that reference, ratio test), a fundamental matrix by RANSAC on them,
+/// and each query feature's predicted position and scale in the reference from its nearest
+/// inliers' displacements. A feature's cost is the smallest Hamming distance to a reference
+/// feature at that position (epipolar-consistent, scale within tolerance), the minimum over
+/// references; B / 2 (chance) when none is there; the query's median where no reference
+/// sees the place (FeatureScore::unobserved). Cost and the paper's L (score(), with `prior`
+/// when given) are each pooled with the mean of the nearest neighbours' (a change is an
+/// object, not a point); FeatureScore::likelihood = pooled cost + paper_weight * pooled L
+/// (bits; higher = more likely changed), FeatureScore::hamming = the cost. References
+/// without a model offer their unverified best neighbour. Positions of references of
+/// another image size are scaled to the query's first.
+std::vector<FeatureScore> score_verified(const ImageFeatures& query, const std::vector<const ImageFeatures*>& references,
+                                         const MotionAnomalyTest* prior, const ScorerOptions& paper_options = {},
+                                         const VerifiedScorerOptions& options = {},
+                                         VerifiedScoreStats* stats = nullptr);
+
+/// Probe points: where the references expect structure. Every keypoint of a reference with
+/// a geometric model (fitted as score_verified does) is carried into the query by its nearest
+/// inliers' displacements; those that land inside the query image and not on an existing
+/// query keypoint (same place and scale) become new query keypoints, described in the query
+/// image itself. So an object that hides textured background is seen even where it has no
+/// corners of its own, and a static place the detector did not repeat is still compared with
+/// the reference's feature at exactly that place. Returns the query's features followed by
+/// the probes (`added` receives their count). `extractor` must be the one that made the
+/// references (same projection).
+ImageFeatures add_probe_points(const cv::Mat& image, const ImageFeatures& query,
+                               const std::vector<const ImageFeatures*>& references, const FeatureExtractor& extractor,
+                               const VerifiedScorerOptions& options = {}, std::size_t* added = nullptr);
+
+/// What detect_verified returns: the points scored and their scores.
+struct VerifiedDetection {
+  ImageFeatures points;              ///< the query's features, then its probe points
+  std::size_t probes = 0;            ///< probe points appended
+  std::vector<FeatureScore> scores;  ///< one per point
+  VerifiedScoreStats stats;
+};
+
+/// add_probe_points (when options.probes) then score_verified, fitting the references'
+/// geometry once on the query's own features (what the facade's detect does).
+VerifiedDetection detect_verified(const cv::Mat& image, const ImageFeatures& query,
+                                  const std::vector<const ImageFeatures*>& references, const FeatureExtractor& extractor,
+                                  const MotionAnomalyTest* prior, const ScorerOptions& paper_options = {},
+                                  const VerifiedScorerOptions& options = {});
+
+// ---- Change regions --------------------------------------------------------------------
+
+/// A change region: scored features grouped by proximity.
+struct ChangeRegion {
+  Box box;                   ///< query pixels, x1/y1 exclusive
+  float score = 0;           ///< the region's change score (as FeatureScore::likelihood)
+  int features = 0;          ///< member count
+  std::vector<int> members;  ///< indices into the scored features
+};
+
+struct RegionOptions {
+  float min_score = 50;      ///< features scoring at least this seed and join regions (verified scorer's bits)
+  float min_z = 2.5f;        ///< the same for other scorers, on their per-query robust z
+  double link = 0.04;        ///< members link within this * width (plus both features' scales)
+  double box_margin = 1.5;   ///< the box reaches this many feature scales beyond each member
+  void check() const;
+};
+
+/// Groups features scoring >= min_score into regions (single linkage), box = members'
+/// extent, score = best member's score raised by the evidence of the others
+/// (max + log(1 + sum of the others' excess over min_score) / 2), best first.
+/// Boxes are clipped to the image.
+std::vector<ChangeRegion> group_regions(const std::vector<FeatureScore>& scores, cv::Size image_size,
+                                        const RegionOptions& options = {});
+
 // ---- Overlay ---------------------------------------------------------------------------
 
 struct OverlayOptions {
   double alpha = 0.55;          ///< heatmap opacity
   double footprint = 2.0;       ///< splat sigma = footprint * feature scale
   double clip_quantile = 0.98;  ///< L at this quantile -> hot, at 1 - it -> cold
+  int regions = 5;              ///< change regions drawn (best first)
 };
 
 /// Heatmap of L (Gaussian splats, max-combined, JET colours) blended on the image, with the
-/// GT boxes in white and the top features as circles. Returns a BGR uint8 image.
+/// GT boxes in white, the top features as circles and the change regions (at most
+/// `OverlayOptions::regions`, best first) as numbered magenta boxes. Returns a BGR uint8 image.
 cv::Mat render_overlay(const cv::Mat& image, const std::vector<FeatureScore>& scores,
-                       const std::vector<Box>& gt_boxes = {}, const OverlayOptions& options = {});
+                       const std::vector<Box>& gt_boxes = {}, const OverlayOptions& options = {},
+                       const std::vector<ChangeRegion>& regions = {});
 /// render_overlay written as a PNG atomically.
 void write_overlay_png(const std::string& path, const cv::Mat& image, const std::vector<FeatureScore>& scores,
-                       const std::vector<Box>& gt_boxes = {}, const OverlayOptions& options = {});
+                       const std::vector<Box>& gt_boxes = {}, const OverlayOptions& options = {},
+                       const std::vector<ChangeRegion>& regions = {});
 
 }  // namespace changedet::sbow

@@ -34,7 +34,13 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def_readwrite("detector", &ChangeDetectorOptions::detector)
       .def_readwrite("bits", &ChangeDetectorOptions::bits, "B: bits per binary SIFT code")
       .def_readwrite("projection_seed", &ChangeDetectorOptions::projection_seed)
-      .def_readwrite("scorer", &ChangeDetectorOptions::scorer)
+      .def_readwrite("scorer", &ChangeDetectorOptions::scorer, "the paper scorer's K and prior switches")
+      .def_property(
+          "scorer_kind", [](const ChangeDetectorOptions& o) { return std::string(scorer_name(o.scorer_kind)); },
+          [](ChangeDetectorOptions& o, const std::string& v) { o.scorer_kind = parse_scorer(v); },
+          "which scorer detect uses: 'verified' (default), 'paper', 'paper_noprior', 'random'")
+      .def_readwrite("verified", &ChangeDetectorOptions::verified)
+      .def_readwrite("regions", &ChangeDetectorOptions::regions)
       .def_readwrite("learn_motion_prior", &ChangeDetectorOptions::learn_motion_prior)
       .def_readwrite("focal_guess", &ChangeDetectorOptions::focal_guess)
       .def_readwrite("unreadable_frames", &ChangeDetectorOptions::unreadable_frames,
@@ -61,7 +67,17 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def_readwrite("exclude_frame", &DetectOptions::exclude_frame)
       .def_readwrite("exclusion", &DetectOptions::exclusion)
       .def_readwrite("top_r", &DetectOptions::top_r)
-      .def_readwrite("use_motion_prior", &DetectOptions::use_motion_prior);
+      .def_readwrite("use_motion_prior", &DetectOptions::use_motion_prior, "paper scorer: apply the motion prior")
+      .def_property(
+          "scorer", [](const DetectOptions& o) -> py::object {
+            if (!o.scorer) return py::none();
+            return py::str(scorer_name(*o.scorer));
+          },
+          [](DetectOptions& o, const py::object& v) {
+            if (v.is_none()) o.scorer.reset();
+            else o.scorer = parse_scorer(v.cast<std::string>());
+          },
+          "None (the detector's scorer) or 'verified' / 'default' / 'paper' / 'paper_noprior' / 'random'");
 
   py::class_<DetectionResult>(m, "DetectionResult", "Every query feature with its likelihood of change.")
       .def_property_readonly("xy",
@@ -103,6 +119,30 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
                                for (const auto& q : r.localization) l.append(py::make_tuple(q.frame, q.distance));
                                return l;
                              })
+      .def_readonly("regions", &DetectionResult::regions, "change regions, best first (list of ChangeRegion)")
+      .def_property_readonly("boxes",
+                             [](const DetectionResult& r) {
+                               py::array_t<float> a({static_cast<py::ssize_t>(r.regions.size()), py::ssize_t(4)});
+                               auto v = a.mutable_unchecked<2>();
+                               for (std::size_t i = 0; i < r.regions.size(); ++i) {
+                                 v(i, 0) = static_cast<float>(r.regions[i].box.x0);
+                                 v(i, 1) = static_cast<float>(r.regions[i].box.y0);
+                                 v(i, 2) = static_cast<float>(r.regions[i].box.x1);
+                                 v(i, 3) = static_cast<float>(r.regions[i].box.y1);
+                               }
+                               return a;
+                             },
+                             "float32 (N, 4): the regions' boxes [x0, y0, x1, y1] in query pixels, best first")
+      .def_property_readonly("region_scores",
+                             [](const DetectionResult& r) {
+                               py::array_t<float> a(static_cast<py::ssize_t>(r.regions.size()));
+                               auto v = a.mutable_unchecked<1>();
+                               for (std::size_t i = 0; i < r.regions.size(); ++i) v(i) = r.regions[i].score;
+                               return a;
+                             })
+      .def_property_readonly("scorer", [](const DetectionResult& r) { return std::string(scorer_name(r.scorer)); })
+      .def_property_readonly("image_size",
+                             [](const DetectionResult& r) { return py::make_tuple(r.image_size.width, r.image_size.height); })
       .def_property_readonly("ms", [](const DetectionResult& r) { return ms_dict(r.ms); })
       .def("__len__", [](const DetectionResult& r) { return r.features.size(); });
 
@@ -201,6 +241,9 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def_readwrite("sweep_keyframe_step", &EvaluationOptions::sweep_keyframe_step,
                      "also report the motion-prior effect with references every STEP-th frame (key "
                      "prior_effect_vs_keyframe_step); features of non-keyframes are extracted on demand")
+      .def_readwrite("scorers", &EvaluationOptions::scorers,
+                     "also compare these scorers (key scorers): verified, default, paper, paper_noprior, random, "
+                     "flow_difference, median_background")
       .def_readwrite("map_sequence", &EvaluationOptions::map_sequence,
                      "folder of the map's frame images for those two sweeps ('' = the dataset folder)");
 

@@ -1,6 +1,8 @@
 // Python bindings of the SBoW change scorer: Harris-Laplace, binary codes, Hamming K-NN,
 // the keyframe store, the scorer and the overlay. Keypoints cross as float32 arrays
 // (N, 4) = x, y, scale (sigma), response; codes as uint8 arrays (N, ceil(B / 8)).
+#include <sstream>
+
 #include <pybind11/numpy.h>
 #include <pybind11/stl.h>
 
@@ -299,6 +301,7 @@ CHANGEDET_PYTHON_BINDINGS(10, sbow) {
       .def_readwrite("reference", &FeatureScore::reference)
       .def_readwrite("reference_frame", &FeatureScore::reference_frame)
       .def_readwrite("reference_feature", &FeatureScore::reference_feature)
+      .def_readwrite("unobserved", &FeatureScore::unobserved)
       .def("__repr__", [](const FeatureScore& s) {
         return "FeatureScore(x=" + std::to_string(s.x) + ", y=" + std::to_string(s.y) +
                ", likelihood=" + std::to_string(s.likelihood) + ", reference_frame=" +
@@ -344,33 +347,120 @@ CHANGEDET_PYTHON_BINDINGS(10, sbow) {
       },
       py::arg("scores"), "float32 (N, 4): x, y, scale, likelihood of a score() result.");
 
+  py::class_<VerifiedScorerOptions>(m, "VerifiedScorerOptions",
+                                    "Parameters of score_verified (lengths are fractions of the image width).")
+      .def(py::init<>())
+      .def_readwrite("k", &VerifiedScorerOptions::k)
+      .def_readwrite("ratio", &VerifiedScorerOptions::ratio)
+      .def_readwrite("max_match_bits", &VerifiedScorerOptions::max_match_bits)
+      .def_readwrite("min_inliers", &VerifiedScorerOptions::min_inliers)
+      .def_readwrite("ransac_iterations", &VerifiedScorerOptions::ransac_iterations)
+      .def_readwrite("reference_inlier_share", &VerifiedScorerOptions::reference_inlier_share)
+      .def_readwrite("epipolar", &VerifiedScorerOptions::epipolar)
+      .def_readwrite("flow_neighbours", &VerifiedScorerOptions::flow_neighbours)
+      .def_readwrite("search_radius", &VerifiedScorerOptions::search_radius)
+      .def_readwrite("max_search_radius", &VerifiedScorerOptions::max_search_radius)
+      .def_readwrite("scale_tolerance", &VerifiedScorerOptions::scale_tolerance)
+      .def_readwrite("support_radius", &VerifiedScorerOptions::support_radius)
+      .def_readwrite("support_neighbours", &VerifiedScorerOptions::support_neighbours)
+      .def_readwrite("support_weight", &VerifiedScorerOptions::support_weight)
+      .def_readwrite("paper_weight", &VerifiedScorerOptions::paper_weight)
+      .def_readwrite("probes", &VerifiedScorerOptions::probes)
+      .def_readwrite("max_probes", &VerifiedScorerOptions::max_probes)
+      .def_readwrite("probe_inlier_share", &VerifiedScorerOptions::probe_inlier_share)
+      .def("check", &VerifiedScorerOptions::check);
+
+  py::class_<VerifiedScoreStats>(m, "VerifiedScoreStats")
+      .def_readonly("query_features", &VerifiedScoreStats::query_features)
+      .def_readonly("references_used", &VerifiedScoreStats::references_used)
+      .def_readonly("tentative_matches", &VerifiedScoreStats::tentative_matches)
+      .def_readonly("inliers", &VerifiedScoreStats::inliers)
+      .def_readonly("verified", &VerifiedScoreStats::verified)
+      .def_readonly("cost_median", &VerifiedScoreStats::cost_median)
+      .def_readonly("ms_total", &VerifiedScoreStats::ms_total);
+
+  m.def(
+      "score_verified",
+      [](const ImageFeatures& q, const std::vector<const ImageFeatures*>& refs, const MotionAnomalyTest* prior,
+         const ScorerOptions& paper_options, const VerifiedScorerOptions& o) {
+        VerifiedScoreStats st;
+        std::vector<FeatureScore> s;
+        {
+          py::gil_scoped_release release;
+          s = score_verified(q, refs, prior, paper_options, o, &st);
+        }
+        return py::make_tuple(s, st);
+      },
+      py::arg("query"), py::arg("references"), py::arg("prior") = py::none(),
+      py::arg("paper_options") = ScorerOptions(), py::arg("options") = VerifiedScorerOptions(),
+      "changedet's default change score of every query feature: (list of FeatureScore, VerifiedScoreStats).");
+  m.def(
+      "add_probe_points",
+      [](const py::array& image, const ImageFeatures& q, const std::vector<const ImageFeatures*>& refs,
+         const FeatureExtractor& ex, const VerifiedScorerOptions& o) {
+        const cv::Mat img = gray_or_bgr(image);
+        py::gil_scoped_release release;
+        return add_probe_points(img, q, refs, ex, o);
+      },
+      py::arg("image"), py::arg("query"), py::arg("references"), py::arg("extractor"),
+      py::arg("options") = VerifiedScorerOptions(),
+      "The query's features followed by probe points where the references expect structure.");
+
+  py::class_<ChangeRegion>(m, "ChangeRegion", "Scored features grouped into one change region.")
+      .def_readonly("box", &ChangeRegion::box)
+      .def_readonly("score", &ChangeRegion::score)
+      .def_readonly("features", &ChangeRegion::features)
+      .def_readonly("members", &ChangeRegion::members)
+      .def("__repr__", [](const ChangeRegion& g) {
+        std::ostringstream os;
+        os << "ChangeRegion(box=[" << g.box.x0 << ", " << g.box.y0 << ", " << g.box.x1 << ", " << g.box.y1
+           << "], score=" << g.score << ", features=" << g.features << ")";
+        return os.str();
+      });
+  py::class_<RegionOptions>(m, "RegionOptions")
+      .def(py::init<>())
+      .def_readwrite("min_score", &RegionOptions::min_score)
+      .def_readwrite("min_z", &RegionOptions::min_z)
+      .def_readwrite("link", &RegionOptions::link)
+      .def_readwrite("box_margin", &RegionOptions::box_margin)
+      .def("check", &RegionOptions::check);
+  m.def(
+      "group_regions",
+      [](const std::vector<FeatureScore>& s, int width, int height, const RegionOptions& o) {
+        return group_regions(s, cv::Size(width, height), o);
+      },
+      py::arg("scores"), py::arg("width"), py::arg("height"), py::arg("options") = RegionOptions(),
+      "Change regions (best first) of scored features in an image of width x height.");
+
   py::class_<OverlayOptions>(m, "OverlayOptions")
       .def(py::init<>())
       .def_readwrite("alpha", &OverlayOptions::alpha)
       .def_readwrite("footprint", &OverlayOptions::footprint)
-      .def_readwrite("clip_quantile", &OverlayOptions::clip_quantile);
+      .def_readwrite("clip_quantile", &OverlayOptions::clip_quantile)
+      .def_readwrite("regions", &OverlayOptions::regions, "change regions drawn (best first)");
   m.def(
       "render_overlay",
       [](const py::array& image, const std::vector<FeatureScore>& s, const std::vector<Box>& boxes,
-         const OverlayOptions& o) {
+         const OverlayOptions& o, const std::vector<ChangeRegion>& regions) {
         const cv::Mat img = gray_or_bgr(image);
         cv::Mat out;
         {
           py::gil_scoped_release release;
-          out = render_overlay(img, s, boxes, o);
+          out = render_overlay(img, s, boxes, o, regions);
         }
         return python::mat_to_numpy(out);
       },
       py::arg("image"), py::arg("scores"), py::arg("gt_boxes") = std::vector<Box>(),
-      py::arg("options") = OverlayOptions(), "Heatmap of L on the image (BGR uint8), GT boxes in white.");
+      py::arg("options") = OverlayOptions(), py::arg("regions") = std::vector<ChangeRegion>(),
+      "Heatmap of the scores on the image (BGR uint8), GT boxes in white, change regions in magenta.");
   m.def(
       "write_overlay_png",
       [](const std::string& path, const py::array& image, const std::vector<FeatureScore>& s,
-         const std::vector<Box>& boxes, const OverlayOptions& o) {
+         const std::vector<Box>& boxes, const OverlayOptions& o, const std::vector<ChangeRegion>& regions) {
         const cv::Mat img = gray_or_bgr(image);
         py::gil_scoped_release release;
-        write_overlay_png(path, img, s, boxes, o);
+        write_overlay_png(path, img, s, boxes, o, regions);
       },
       py::arg("path"), py::arg("image"), py::arg("scores"), py::arg("gt_boxes") = std::vector<Box>(),
-      py::arg("options") = OverlayOptions());
+      py::arg("options") = OverlayOptions(), py::arg("regions") = std::vector<ChangeRegion>());
 }

@@ -125,7 +125,8 @@ std::vector<FeatureScore> score(const ImageFeatures& query, const std::vector<co
 // ---- Overlay ---------------------------------------------------------------------------
 
 cv::Mat render_overlay(const cv::Mat& image, const std::vector<FeatureScore>& scores,
-                       const std::vector<Box>& gt_boxes, const OverlayOptions& options) {
+                       const std::vector<Box>& gt_boxes, const OverlayOptions& options,
+                       const std::vector<ChangeRegion>& regions) {
   check_image(image, "render_overlay");
   CHANGEDET_CHECK(options.alpha >= 0 && options.alpha <= 1,
                   "OverlayOptions.alpha must be in [0, 1], got " << options.alpha);
@@ -133,6 +134,7 @@ cv::Mat render_overlay(const cv::Mat& image, const std::vector<FeatureScore>& sc
                   "OverlayOptions.footprint must be > 0, got " << options.footprint);
   CHANGEDET_CHECK(options.clip_quantile > 0 && options.clip_quantile <= 1,
                   "OverlayOptions.clip_quantile must be in (0, 1], got " << options.clip_quantile);
+  CHANGEDET_CHECK(options.regions >= 0, "OverlayOptions.regions must be >= 0, got " << options.regions);
   cv::Mat bgr;
   if (image.channels() == 1)
     cv::cvtColor(image, bgr, cv::COLOR_GRAY2BGR);
@@ -209,13 +211,30 @@ cv::Mat render_overlay(const cv::Mat& image, const std::vector<FeatureScore>& sc
     cv::circle(out, cv::Point(static_cast<int>(s.x), static_cast<int>(s.y)), r, cv::Scalar(255, 255, 255), th,
                cv::LINE_AA);
   }
+  // The best change regions, numbered by rank.
+  const std::size_t shown = std::min<std::size_t>(regions.size(), static_cast<std::size_t>(options.regions));
+  for (std::size_t k = 0; k < shown; ++k) {
+    const Box& b = regions[k].box;
+    CHANGEDET_CHECK(std::isfinite(b.x0) && std::isfinite(b.y0) && std::isfinite(b.x1) && std::isfinite(b.y1),
+                    "render_overlay: region " << k << " has a non-finite box");
+    const cv::Point p0(static_cast<int>(std::clamp(b.x0, -1.0, 1e6)), static_cast<int>(std::clamp(b.y0, -1.0, 1e6)));
+    const cv::Point p1(static_cast<int>(std::clamp(b.x1, -1.0, 1e6)) - 1, static_cast<int>(std::clamp(b.y1, -1.0, 1e6)) - 1);
+    cv::rectangle(out, p0, p1, cv::Scalar(0, 0, 0), th + 2);
+    cv::rectangle(out, p0, p1, cv::Scalar(255, 0, 255), th);
+    const std::string label = std::to_string(k + 1);
+    const double font = 0.4 * th + 0.1;
+    const cv::Point at(p0.x + 2, std::max(p0.y + 2 + static_cast<int>(12 * font), 10));
+    cv::putText(out, label, at, cv::FONT_HERSHEY_SIMPLEX, font, cv::Scalar(0, 0, 0), th + 2, cv::LINE_AA);
+    cv::putText(out, label, at, cv::FONT_HERSHEY_SIMPLEX, font, cv::Scalar(255, 0, 255), th, cv::LINE_AA);
+  }
   return out;
 }
 
 void write_overlay_png(const std::string& path, const cv::Mat& image, const std::vector<FeatureScore>& scores,
-                       const std::vector<Box>& gt_boxes, const OverlayOptions& options) {
+                       const std::vector<Box>& gt_boxes, const OverlayOptions& options,
+                       const std::vector<ChangeRegion>& regions) {
   CHANGEDET_CHECK(!path.empty(), "write_overlay_png: empty path");
-  const cv::Mat out = render_overlay(image, scores, gt_boxes, options);
+  const cv::Mat out = render_overlay(image, scores, gt_boxes, options, regions);
   std::vector<std::uint8_t> png;
   CHANGEDET_IO_CHECK(cv::imencode(".png", out, png, {cv::IMWRITE_PNG_COMPRESSION, 9}),
                      path << ": PNG encoding failed");

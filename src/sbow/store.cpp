@@ -52,6 +52,27 @@ ImageFeatures FeatureExtractor::extract(const cv::Mat& image, cv::Mat* sift_desc
   return f;
 }
 
+ImageFeatures FeatureExtractor::describe(const cv::Mat& image, const std::vector<Keypoint>& keypoints) const {
+  CHANGEDET_CHECK(!image.empty(), "FeatureExtractor::describe: empty image");
+  std::vector<cv::KeyPoint> kps;
+  kps.reserve(keypoints.size());
+  for (const Keypoint& k : keypoints) {
+    CHANGEDET_CHECK(std::isfinite(k.x) && std::isfinite(k.y) && std::isfinite(k.scale) && k.scale > 0,
+                    "FeatureExtractor::describe: keypoint at (" << k.x << ", " << k.y << ") of scale " << k.scale);
+    kps.push_back(HarrisLaplace::keypoint(k.x, k.y, k.scale));
+  }
+  cv::Mat desc;
+  if (!kps.empty()) detector_->compute(image, kps, desc);
+  ImageFeatures f;
+  f.image_width = image.cols;
+  f.image_height = image.rows;
+  f.keypoints = keypoints;
+  for (Keypoint& k : f.keypoints) k.angle = -1;
+  f.codes = kps.empty() ? BinaryCodes(projection_.bits(), 0) : projection_.project(desc);
+  if (f.codes.bits() == 0) f.codes = BinaryCodes(projection_.bits(), 0);
+  return f;
+}
+
 namespace {
 
 std::string kf_section(int frame) { return "sbow.kf." + std::to_string(frame); }

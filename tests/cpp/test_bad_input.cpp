@@ -612,12 +612,13 @@ TEST_CASE("bad input: ChangeDetector queries", "[bad_input][facade]") {
   refuses_bad_images("ChangeDetector::extract_query", [&](const cv::Mat& m) { det.extract_query(m); });
   CHANGEDET_REJECTS_ARG("ChangeDetector::detect", "1x1 image", det.detect(cv::Mat(1, 1, CV_8UC3, cv::Scalar::all(1))),
                         "1x1");
-  CHANGEDET_REJECTS_ARG("ChangeDetector::detect", "image 640x480 for a 320x240 map", det.detect(textured(640, 480)), "640x480");
-  CHANGEDET_REJECTS_ARG("ChangeDetector::extract_query", "image 640x480 for a 320x240 map",
-                        det.extract_query(textured(640, 480)), "640x480");
+  // A query of another size is resized to the map's internally; results are in its own pixels.
+  const DetectionResult big = det.detect(textured(640, 480));
+  REQUIRE(big.image_size == cv::Size(640, 480));
+  for (const auto& f : big.features) REQUIRE((f.x >= 0 && f.x < 640 && f.y >= 0 && f.y < 480));
   test::fixed("ChangeDetector::detect scored a query of another size than the map's images with the motion prior "
               "comparing query and keyframe positions in pixels of different images (and Tm learned in map pixels): "
-              "now refused, naming both sizes");
+              "refused for a while, now resized to the map's size with every result in the query's own pixels");
   CHANGEDET_REJECTS_ARG("ChangeDetector::localize", "R = -1", det.localize(query, -1), "-1");
   DetectOptions neg;
   neg.top_r = -2;
@@ -679,9 +680,13 @@ TEST_CASE("bad input: ChangeDetector queries", "[bad_input][facade]") {
     REQUIRE(r.localization.empty());
     REQUIRE(r.references.empty());
     REQUIRE(r.features.size() == base.features.size());
-    for (const auto& f : r.features) REQUIRE(f.likelihood == 2 * det.options().bits);
+    for (const auto& f : r.features) REQUIRE(f.likelihood == r.features.front().likelihood);
+    REQUIRE(r.regions.empty());
+    DetectOptions paper = all_out;
+    paper.scorer = Scorer::Paper;
+    for (const auto& f : det.detect(query, paper).features) REQUIRE(f.likelihood == 2 * det.options().bits);
     test::tried("ChangeDetector::detect", "exclusion covering the whole map",
-                "no references; every feature likelihood 2B (nothing explains it)");
+                "no references; every feature the same score (paper: 2B, nothing explains it), no regions");
   }
 }
 

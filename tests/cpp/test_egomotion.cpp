@@ -78,7 +78,9 @@ TEST_CASE("EgoMotionOptions: SPEC defaults and checks naming the field", "[egomo
   EgoMotionOptions o;
   CHECK(o.curvature_window == 10);
   CHECK(o.curvature_threshold_deg == 5.0);
-  CHECK(o.keyframe_step == 10);
+  // SPEC.md's baseline is every 10th frame; changedet's default is every 5th (denser
+  // references: docs/scoring.md, measured on the simulator).
+  CHECK(o.keyframe_step == 5);
   CHECK(o.keyframe_mode == KeyframeMode::EveryN);
   CHECK_NOTHROW(o.check());
   auto bad = [](auto mutate, const char* name) {
@@ -193,7 +195,7 @@ TEST_CASE("KeyframeSelector: every-N baseline and track survival", "[egomotion]"
   std::vector<int> keys;
   for (int f = 0; f < 35; ++f)
     if (every.add_frame(f, {})) keys.push_back(f);
-  CHECK(keys == std::vector<int>{0, 10, 20, 30});
+  CHECK(keys == std::vector<int>{0, 5, 10, 15, 20, 25, 30});
   CHECK(every.keyframes() == keys);
   CHECK_THROWS_WITH(every.add_frame(30, {}), Contains("frames must increase"));
 
@@ -466,7 +468,7 @@ TEST_CASE("VisualOdometry::run on KITTI: metric scale, keyframes, chained path",
   const auto path = chain_poses(f, gt[0]);
   // Metric steps from the poses: the chained end point lands near the GT end point.
   CHECK((path.back().t - gt.back().t).norm() < 0.05 * seq->path_length());
-  for (int i = 0; i < 21; ++i) CHECK(f[i].keyframe == (i % 10 == 0));
+  for (int i = 0; i < 21; ++i) CHECK(f[i].keyframe == (i % o.keyframe_step == 0));
   // Content-based keyframes: fewer on the straight start than in the turn.
   o.keyframe_mode = KeyframeMode::TrackSurvival;
   const auto all = VisualOdometry(*seq->intrinsics(), o).run(*seq);

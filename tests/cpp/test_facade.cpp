@@ -113,7 +113,16 @@ TEST_CASE("ChangeDetector builds a map from a simulated loop and finds the chang
   // Tm = 10 px judges nearly every match anomalous (docs/motion_prior.md), which costs
   // merged-rank IAIR; it must still beat chance.
   REQUIRE(rep.iair_without_motion_prior < 0.5 * random_iair);
-  REQUIRE(rep.iair < random_iair);
+  REQUIRE(rep.iair_paper < random_iair);
+  // The default (verified) scorer is the report's own, with QUALITY.md's measures. This
+  // 320x240, 5 Hz loop has ~70 features a query and few geometric inliers: the verified
+  // scorer is not at its best here (test_quality.cpp measures it where it is meant to work),
+  // but it ranks changes above chance.
+  REQUIRE(rep.scorer == "verified");
+  REQUIRE(rep.scorers.size() == 1);
+  REQUIRE(rep.iair_ideal == Approx(eval::ideal_iair(rep.boxes)));
+  REQUIRE(rep.auc > 0.6);
+  REQUIRE(rep.median_box_rank > 0);
   REQUIRE(rep.iair_vs_r.size() == 2);
 }
 
@@ -153,7 +162,7 @@ TEST_CASE("evaluate_tasks sweeps B and the keyframe step on the same localizatio
                << b16.iair_without_motion_prior << ", B=128 " << b128.iair << ", B=256 " << b256.iair << " / "
                << b256.iair_without_motion_prior);
   REQUIRE(b128.bits == map_bits);
-  REQUIRE(b128.iair == rep.iair);
+  REQUIRE(b128.iair == rep.iair_paper);  // the sweeps use the paper scorer
   REQUIRE(b128.iair_without_motion_prior == rep.iair_without_motion_prior);
   REQUIRE(b128.prior_effect.better == rep.prior_effect.better);
   REQUIRE(b128.prior_effect.worse == rep.prior_effect.worse);
@@ -168,7 +177,7 @@ TEST_CASE("evaluate_tasks sweeps B and the keyframe step on the same localizatio
   INFO("step 1: " << s1.iair << " / " << s1.iair_without_motion_prior << " better " << s1.prior_effect.better
                   << "; step 30: " << s30.iair << " / " << s30.iair_without_motion_prior);
   REQUIRE(s10.step == map_step);
-  REQUIRE(s10.iair == rep.iair);
+  REQUIRE(s10.iair == rep.iair_paper);
   REQUIRE(s10.iair_without_motion_prior == rep.iair_without_motion_prior);
   REQUIRE(s10.prior_effect.better == rep.prior_effect.better);
   REQUIRE(s10.prior_effect.equal == rep.prior_effect.equal);
@@ -190,7 +199,7 @@ TEST_CASE("evaluate_tasks sweeps B and the keyframe step on the same localizatio
   const Json j = rep.to_json();
   REQUIRE(j.at("iair_vs_bits").size() == 3);
   REQUIRE(j.at("iair_vs_bits").at(std::size_t{1}).at("B").as_int() == map_bits);
-  REQUIRE(j.at("iair_vs_bits").at(std::size_t{1}).at("iair").as_number() == rep.iair);
+  REQUIRE(j.at("iair_vs_bits").at(std::size_t{1}).at("iair").as_number() == rep.iair_paper);
   for (const char* k : {"step", "better_share", "better", "worse", "equal", "iair", "iair_without_motion_prior"})
     REQUIRE(j.at("prior_effect_vs_keyframe_step").at(std::size_t{0}).contains(k));
 

@@ -9,7 +9,7 @@ set(fuzz_dir ${CMAKE_CURRENT_SOURCE_DIR})
 set(CHANGEDET_FUZZ_SEEDS_DIR ${PROJECT_BINARY_DIR}/fuzz_seeds CACHE INTERNAL "generated seed corpus")
 
 # The seed corpus generator (simulates a small dataset and builds a map from it).
-changedet_module_closure(gen_objs gen_libs core egomotion motion_prior bolcf sbow evaluation sim)
+changedet_module_closure(gen_objs gen_libs core egomotion motion_prior bolcf sbow evaluation sim image_difference)
 add_executable(fuzz_make_corpus ${fuzz_dir}/make_corpus.cpp ${fuzz_dir}/fuzz_util.cpp)
 target_link_libraries(fuzz_make_corpus PRIVATE ${gen_objs} ${gen_libs})
 set(fuzz_all_targets fuzz_make_corpus)
@@ -36,11 +36,11 @@ endfunction()
 
 changedet_add_fuzz_target(map_file MODULES core)
 changedet_add_fuzz_target(map_sections MODULES core egomotion motion_prior bolcf sbow)
-changedet_add_fuzz_target(map_load MODULES core egomotion motion_prior bolcf sbow evaluation)
+changedet_add_fuzz_target(map_load MODULES core egomotion motion_prior bolcf sbow evaluation image_difference)
 changedet_add_fuzz_target(json MODULES core)
 changedet_add_fuzz_target(tasks MODULES core evaluation)
 changedet_add_fuzz_target(sequence MODULES core)
-changedet_add_fuzz_target(options MODULES core egomotion motion_prior bolcf sbow evaluation)
+changedet_add_fuzz_target(options MODULES core egomotion motion_prior bolcf sbow evaluation image_difference)
 
 # Every fuzz program (or replay program) at once.
 add_custom_target(changedet_fuzzers DEPENDS ${fuzz_all_targets})
@@ -53,5 +53,5 @@ endif()
 # Unit tests of the fixes for what the fuzzers found (each input is also in regressions/).
 if(CHANGEDET_BUILD_TESTS)
   changedet_add_test(fuzz_findings SOURCES ${PROJECT_SOURCE_DIR}/tests/cpp/test_fuzz_findings.cpp
-                     MODULES core egomotion motion_prior bolcf sbow evaluation)
+                     MODULES core egomotion motion_prior bolcf sbow evaluation image_difference)
 endif()

@@ -61,8 +61,9 @@ def test_facade_images(street, tried):
                 "any size check: now the size limit is checked on the array's shape first")
     tried.rejects("ChangeDetector.detect", "1x1 image", ValueError, "1x1",
                   lambda: det.detect(np.zeros((1, 1, 3), np.uint8)))
-    tried.rejects("ChangeDetector.detect", "640x480 image for a 320x240 map", ValueError, "640x480",
-                  lambda: det.detect(np.zeros((480, 640, 3), np.uint8)))
+    # Another size is resized to the map's internally, results in the query's own pixels.
+    big = det.detect(np.ascontiguousarray(np.kron(img, np.ones((2, 2, 1), np.uint8))))
+    assert big.image_size == (2 * img.shape[1], 2 * img.shape[0])
     tried.rejects("ChangeDetector.localize", "top_r = -1", ValueError, "-1", lambda: det.localize(img, -1))
     base = det.detect(img)
     assert len(base) > 10

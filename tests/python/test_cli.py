@@ -100,11 +100,11 @@ def test_pipeline_end_to_end(cli, tmp_path):
         assert key in ev
     assert [row["B"] for row in ev["iair_vs_bits"]] == [32, 128]
     assert {"B", "iair", "iair_without_motion_prior"} <= set(ev["iair_vs_bits"][0])
-    assert ev["iair_vs_bits"][1]["iair"] == ev["iair"]  # the map's own B
+    assert ev["iair_vs_bits"][1]["iair"] == ev["iair_paper"]  # the map's own B
     assert [row["step"] for row in ev["prior_effect_vs_keyframe_step"]] == [5, 10]
     assert {"step", "better_share", "better", "worse", "equal", "iair", "iair_without_motion_prior"} <= set(
         ev["prior_effect_vs_keyframe_step"][0])
-    assert ev["prior_effect_vs_keyframe_step"][1]["iair"] == ev["iair"]  # the map's own step
+    assert ev["prior_effect_vs_keyframe_step"][0]["iair"] == ev["iair_paper"]  # the map's own step (5)
     assert set(ev["localization"]) >= {"top1", "top2", "top5", "top10"}
     assert set(ev["ms_per_query"]) >= {"localize", "extract", "score"}
 

@@ -85,8 +85,10 @@ def test_corrupt_and_odd_images(cli, street, tmp_path, tried):
           "--image", img)
     big = tmp_path / "big.png"
     write_png(big, np.full((480, 640, 3), 90, np.uint8))
-    fails(tried, cli, "image of another size than the map's", 1, "differs from the map's", "detect", "--map", m,
-          "--image", big)
+    # Another size than the map's: resized internally, positions in the query's own pixels.
+    r = run(cli, "detect", "--map", m, "--image", big, "--json", "-")
+    assert r.returncode == 0, r.stderr
+    assert all(f["x"] < 640 and f["y"] < 480 for f in json.loads(r.stdout)["features"])
     # A 16-bit PNG is read as 8-bit BGR (imread scales it): accepted.
     deep = tmp_path / "deep.png"
     src = cd.Sequence.open(str(data)).load_image(30)

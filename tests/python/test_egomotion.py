@@ -15,7 +15,8 @@ def rot_err_deg(Ra, Rb):
 
 def test_options_defaults_and_errors():
     o = cd.EgoMotionOptions()
-    assert o.curvature_window == 10 and o.curvature_threshold_deg == 5.0 and o.keyframe_step == 10
+    # SPEC.md's keyframe step is 10; changedet's default is 5 (docs/scoring.md)
+    assert o.curvature_window == 10 and o.curvature_threshold_deg == 5.0 and o.keyframe_step == 5
     assert o.keyframe_mode == cd.KeyframeMode.EVERY_N
     o2 = cd.EgoMotionOptions(curvature_window=6, keyframe_mode=cd.KeyframeMode.TRACK_SURVIVAL)
     assert o2.curvature_window == 6 and o2.keyframe_mode == cd.KeyframeMode.TRACK_SURVIVAL
@@ -48,7 +49,7 @@ def test_curvature_of_a_turning_path():
 def test_keyframe_selector():
     ks = cd.KeyframeSelector()
     flags = [ks.add_frame(i, []) for i in range(25)]
-    assert [i for i, f in enumerate(flags) if f] == [0, 10, 20] == ks.keyframes
+    assert [i for i, f in enumerate(flags) if f] == [0, 5, 10, 15, 20] == ks.keyframes
     with pytest.raises(ValueError, match="frames must increase"):
         ks.add_frame(3, [])
 
@@ -88,9 +89,9 @@ def test_odometry_on_kitti_sequence_2(shared_data):
     # metric scale from the poses: the chained path ends near the GT end
     path = cd.chain_poses(frames, gt[0])
     assert np.linalg.norm(path[-1].t - gt[-1].t) < 0.1 * seq.path_length()
-    # the turn is anomaly ego-motion; keyframes every 10 frames
+    # the turn is anomaly ego-motion; keyframes every 5 frames
     assert sum(f.anomaly for f in frames) >= 10
-    assert [f.index for f in frames if f.keyframe] == [0, 10, 20, 30, 40, 50]
+    assert [f.index for f in frames if f.keyframe] == list(range(0, 51, 5))
     tracks = vo.tracker.tracks
     assert max(t.length() for t in tracks) >= 10
     assert tracks[0].points.dtype == np.float32 and tracks[0].points.shape[1] == 2
@@ -98,7 +99,7 @@ def test_odometry_on_kitti_sequence_2(shared_data):
     again, res = cd.AnomalyEgoMotionFilter().apply(frames)
     assert [f.anomaly for f in again] == [f.anomaly for f in frames]
     kf = cd.KeyframeSelector().select(tracks, len(frames))
-    assert [i for i, k in enumerate(kf) if k] == [0, 10, 20, 30, 40, 50]
+    assert [i for i, k in enumerate(kf) if k] == list(range(0, 51, 5))
 
 
 def test_degenerate_frames_never_raise(shared_data):

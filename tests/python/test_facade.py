@@ -106,16 +106,16 @@ def test_evaluate_sweeps_bits_and_keyframe_step(loop, detector):
     assert set(bits) == {32, 128}
     # The references' features are re-extracted from the images: at the map's own B (128)
     # they reproduce the main result exactly; 32 bits rank differently.
-    assert bits[128]["iair"] == rep["iair"]
+    assert bits[128]["iair"] == rep["iair_paper"]
     assert bits[128]["iair_without_motion_prior"] == rep["iair_without_motion_prior"]
     assert bits[32]["iair_without_motion_prior"] != bits[128]["iair_without_motion_prior"]
     steps = {row["step"]: row for row in rep["prior_effect_vs_keyframe_step"]}
     assert set(steps) == {5, 10}
     for key in ("better_share", "better", "worse", "equal", "iair", "iair_without_motion_prior"):
         assert key in steps[5]
-    # The map's keyframes are every 10th frame: step 10 is the main result.
-    assert steps[10]["iair"] == rep["iair"]
-    assert steps[10]["better"] == rep["motion_prior_effect"]["better"]
+    # The map's keyframes are every 5th frame (changedet's default): step 5 is the main result.
+    assert steps[5]["iair"] == rep["iair_paper"]
+    assert steps[5]["better"] == rep["motion_prior_effect"]["better"]
     assert steps[5]["references_per_task"] >= steps[10]["references_per_task"]
     assert rep["sweep_features"]["frames_extracted"] > 0
     opts.sweep_bits = [8]

@@ -1,0 +1,715 @@
+// ChangeDetector: the map and its queries; part of the changedet facade (changedet/changedet.hpp includes every part).
+#pragma once
+
+#include <algorithm>
+#include <atomic>
+#include <cerrno>
+#include <cstdlib>
+#include <cstring>
+#include <exception>
+#include <mutex>
+#include <chrono>
+#include <cmath>
+#include <functional>
+#include <map>
+#include <memory>
+#include <optional>
+#include <set>
+#include <sstream>
+#include <string>
+#include <type_traits>
+#include <vector>
+
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "changedet/bolcf.hpp"
+#include "changedet/core.hpp"
+#include "changedet/egomotion.hpp"
+#include "changedet/evaluation.hpp"
+#include "changedet/motion_prior.hpp"
+#include "changedet/sbow.hpp"
+#include "changedet/facade/options.hpp"
+
+namespace changedet {
+
+
+/// What build_map / add_frames did.
+struct MapBuildStats {
+  std::size_t frames = 0;
+  std::size_t keyframes = 0;
+  std::size_t anomaly_frames = 0;
+  std::size_t odometry_failures = 0;   ///< frames whose VO status is not ok (reported, not fatal)
+  std::size_t motion_words = 0;
+  int vocabulary_words = 0;
+  bool vocabulary_trained_on_map = false;
+  bool intrinsics_guessed = false;
+  /// Frames left out because their image could not be read (UnreadableFrames::Skip); the
+  /// map's frame i is then the i-th readable frame of the sequence.
+  std::vector<SkippedFrame> skipped_frames;
+  MotionPriorStats motion_prior;
+  std::map<std::string, double> ms;    ///< per stage
+};
+
+/// Per query: which map frames a query may use (the loop-closure protocol).
+struct DetectOptions {
+  int exclude_frame = -1;  ///< map frames with |f - exclude_frame| <= exclusion are not used
+  int exclusion = 0;
+  int top_r = 0;           ///< 0 = options().localization.top_r
+  bool use_motion_prior = true;  ///< for the paper scorer
+  std::optional<Scorer> scorer;  ///< unset = options().scorer_kind
+};
+
+struct DetectionResult {
+  std::vector<sbow::FeatureScore> features;   ///< every query feature with its likelihood
+  std::vector<QueryResult> localization;      ///< top-R map frames with NBNN distances
+  std::vector<int> references;                ///< keyframes used as references
+  std::map<std::string, double> ms;           ///< localize, extract, score, total
+  sbow::ScoreStats score_stats;               ///< the paper scorer's counts (when it ran)
+  sbow::VerifiedScoreStats verified_stats;    ///< the verified scorer's counts (when it ran)
+  /// Change regions grouped from the scored features, best first (query pixels).
+  std::vector<sbow::ChangeRegion> regions;
+  Scorer scorer = Scorer::Verified;           ///< which scorer made `features`
+  cv::Size image_size;                        ///< the query's own size (positions are in it)
+};
+
+/// Per map frame: what the map knows about it.
+struct MapFrame {
+  int index = 0;
+  double timestamp = 0;
+  std::string image_path;
+  std::optional<Pose> pose;  ///< from the sequence (GT/GPS), when it had poses
+  bool keyframe = false;
+  bool anomaly = false;
+  double curvature_deg = 0;
+};
+
+class ChangeDetector {
+ public:
+  using Progress = std::function<void(const std::string& stage, std::size_t done, std::size_t total)>;
+
+  explicit ChangeDetector(ChangeDetectorOptions options = {}) : options_(std::move(options)) { options_.check(); }
+
+  const ChangeDetectorOptions& options() const { return options_; }
+  /// Query-time options (R, K, prior on/off) may change on a loaded map.
+  ChangeDetectorOptions& mutable_options() { return options_; }
+
+  /// Builds the whole map from a sequence: ego-motion (tracks, VO, anomaly flags,
+  /// keyframes), the motion prior (unless given with set_motion_prior or disabled),
+  /// the BoLCF vocabulary (unless given with set_vocabulary: then it is trained on the
+  /// map's own frames, and the stats say so) and index, and SBoW features of keyframes.
+  MapBuildStats build_map(const Sequence& input, const Progress& progress = nullptr) {
+    options_.check();
+    MapBuildStats st;
+    std::optional<ReadableFrames> readable;
+    if (options_.unreadable_frames == UnreadableFrames::Skip) {
+      report(progress, "check images", 0, input.size());
+      st.skipped_frames = readable.emplace(input).skipped();
+    }
+    const Sequence& sequence = readable ? static_cast<const Sequence&>(*readable) : input;
+    CHANGEDET_CHECK(sequence.size() >= 2, sequence.path() << ": a map needs at least 2 frames, got " << sequence.size()
+                                                          << (readable ? " readable" : ""));
+    Timer total;
+    frames_.clear();
+    keyframe_features_.clear();
+    reader_.reset();
+
+    // 1. Ego-motion.
+    report(progress, "odometry", 0, sequence.size());
+    Timer t;
+    const cv::Mat first = sequence.load_image(0, cv::IMREAD_GRAYSCALE);
+    image_size_ = first.size();
+    VisualOdometry vo(camera_for(sequence, first, &st.intrinsics_guessed), options_.egomotion);
+    const std::vector<OdometryFrame> odo = vo.run(sequence);
+    st.ms["odometry"] = t.lap();
+    report(progress, "odometry", sequence.size(), sequence.size());
+    odometry_.clear();
+    append_frames(sequence, 0, odo, st);
+
+    // 2. Motion prior from the tracks (skipping anomaly ego-motion frames).
+    if (options_.learn_motion_prior && !prior_given_) {
+      std::vector<bool> anomaly;
+      for (const auto& f : frames_) anomaly.push_back(f.anomaly);
+      std::vector<Pose> poses;
+      if (sequence.has_poses())
+        for (const auto& f : frames_) poses.push_back(*f.pose);
+      MotionPriorLearner learner(options_.motion_prior);
+      learner.add_tracks(vo.tracker().tracks(), anomaly, image_size_.width, poses);
+      if (!learner.features().empty()) {
+        prior_ = std::make_shared<MotionVocabulary>(learner.learn());
+      } else {
+        prior_.reset();
+      }
+      st.motion_prior = learner.stats();
+      st.ms["motion_prior"] = t.lap();
+    }
+    st.motion_words = prior_ ? prior_->size() : 0;
+
+    // 3. BoLCF vocabulary and index.
+    report(progress, "localization index", 0, sequence.size());
+    BolcfBuildStats bstats;
+    localizer_ = std::make_shared<BolcfLocalizer>(
+        BolcfLocalizer::build(sequence, options_.bolcf, vocabulary_, &bstats));
+    vocabulary_ = localizer_->index().vocabulary_ptr();
+    st.vocabulary_words = bstats.words;
+    st.vocabulary_trained_on_map = bstats.trained_on_map;
+    st.ms["bolcf"] = t.lap();
+    report(progress, "localization index", sequence.size(), sequence.size());
+
+    // 4. SBoW features of keyframes.
+    projection_ = sbow::RandomProjection(options_.bits, options_.projection_seed);
+    extractor_ = std::make_shared<sbow::FeatureExtractor>(projection_, sbow_extractor_options());
+    add_keyframe_features(sequence, 0, sequence.size(), progress);
+    st.ms["sbow"] = t.lap();
+    std::size_t kf_features = 0;
+    for (const auto& [frame, f] : keyframe_features_) kf_features += f.size();
+    CHANGEDET_RUNTIME(kf_features > 0, sequence.path() << ": no features in any of the " << keyframe_features_.size()
+                                                       << " keyframes (blank, black or saturated images?): "
+                                                          "such a map cannot explain anything");
+
+    st.frames = frames_.size();
+    st.ms["total"] = total.lap();
+    return st;
+  }
+
+  /// Extends a built or loaded map with frames [first, first+count) of `sequence`
+  /// (count 0 = to the end) without rebuilding: their VO (continuing the frame indices),
+  /// BoLCF codes and keyframe features are added; the motion prior and the vocabulary
+  /// are kept. The new frames get map indices size(), size()+1, ...
+  MapBuildStats add_frames(const Sequence& sequence, std::size_t first = 0, std::size_t count = 0,
+                           const Progress& progress = nullptr) {
+    require_map("add_frames");
+    CHANGEDET_CHECK(first < sequence.size(), "add_frames: first frame " << first << " is beyond the sequence's "
+                                                                          << sequence.size() << " frames");
+    const std::size_t n = count == 0 ? sequence.size() - first : std::min(count, sequence.size() - first);
+    MapBuildStats st;
+    Timer t;
+    materialize_keyframes();
+    const cv::Mat img0 = sequence.load_image(first, cv::IMREAD_GRAYSCALE);
+    CHANGEDET_CHECK(img0.size() == image_size_, "add_frames: image size " << img0.cols << "x" << img0.rows
+                                                                           << " differs from the map's "
+                                                                           << image_size_.width << "x"
+                                                                           << image_size_.height);
+    VisualOdometry vo(camera_for(sequence, img0, &st.intrinsics_guessed), options_.egomotion);
+    const std::vector<OdometryFrame> odo = vo.run(sequence, first, n);
+    const int base = static_cast<int>(frames_.size());
+    append_frames(sequence, first, odo, st);
+    st.ms["odometry"] = t.lap();
+    for (std::size_t k = 0; k < n; ++k) {
+      report(progress, "localization index", k, n);
+      localizer_->add_image(base + static_cast<int>(k), sequence.load_image(first + k));
+    }
+    st.ms["bolcf"] = t.lap();
+    add_keyframe_features(sequence, first, n, progress, base - static_cast<int>(first));
+    st.ms["sbow"] = t.lap();
+    st.frames = n;
+    st.motion_words = prior_ ? prior_->size() : 0;
+    st.vocabulary_words = vocabulary_ ? vocabulary_->size() : 0;
+    return st;
+  }
+
+  /// Gives a motion prior learned elsewhere (build_map then does not learn one).
+  void set_motion_prior(std::shared_ptr<const MotionVocabulary> prior) {
+    prior_ = std::move(prior);
+    prior_given_ = prior_ != nullptr;
+  }
+  /// Gives a BoLCF vocabulary trained on an independent image set (recommended).
+  void set_vocabulary(std::shared_ptr<const Vocabulary> vocabulary) { vocabulary_ = std::move(vocabulary); }
+
+  bool has_map() const { return localizer_ != nullptr; }
+  std::size_t size() const { return frames_.size(); }
+  const std::vector<MapFrame>& frames() const { return frames_; }
+  const std::vector<OdometryFrame>& odometry() const { return odometry_; }
+  std::vector<int> keyframes() const {
+    std::vector<int> k;
+    for (const auto& f : frames_)
+      if (f.keyframe) k.push_back(f.index);
+    return k;
+  }
+  std::shared_ptr<const MotionVocabulary> motion_prior() const { return prior_; }
+  const BolcfLocalizer& localizer() const {
+    require_map("localizer");
+    return *localizer_;
+  }
+  cv::Size image_size() const { return image_size_; }
+
+  /// Top-R map frames (best first) for an image (gray or BGR uint8). Thread-safe.
+  std::vector<QueryResult> localize(const cv::Mat& image, int top_r = 0, const DetectOptions& options = {}) const {
+    require_map("localize");
+    check_query_image(image);
+    check_top_r(top_r, "localize: R");
+    check_top_r(options.top_r, "DetectOptions.top_r");
+    QueryOptions q = options_.localization;
+    if (top_r > 0) q.top_r = top_r;
+    else if (options.top_r > 0) q.top_r = options.top_r;
+    if (options.exclude_frame >= 0 && options.exclusion > 0) {
+      q.exclude_frame = options.exclude_frame;
+      q.exclusion = options.exclusion;
+    }
+    return localizer_->localize(image, q);
+  }
+
+  /// Localizes, predicts from the top-R references' keyframes, scores every feature of the
+  /// query with the chosen scorer and groups them into change regions. A query of another
+  /// size than the map's images is resized to it internally; every position, scale and box
+  /// of the result is in the query's own pixels. Thread-safe.
+  DetectionResult detect(const cv::Mat& image, const DetectOptions& options = {}) const {
+    require_map("detect");
+    check_query_image(image);
+    check_top_r(options.top_r, "DetectOptions.top_r");
+    DetectionResult r;
+    r.image_size = image.size();
+    r.scorer = options.scorer.value_or(options_.scorer_kind);
+    Timer t;
+    const cv::Mat work = to_map_size(image);
+    r.localization = localize(work, 0, options);
+    r.ms["localize"] = t.lap();
+    r.references = references_for(r.localization, options);
+    sbow::ImageFeatures query = extractor_->extract(work);
+    r.ms["extract"] = t.lap();
+    std::vector<sbow::ImageFeatures> loaded;
+    for (int f : r.references) loaded.push_back(keyframe_features(f));
+    std::vector<const sbow::ImageFeatures*> refs;
+    for (const auto& l : loaded) refs.push_back(&l);
+    // The verified scorer also looks where the references expect structure (probe points);
+    // the paper's scorers keep SPEC.md's points.
+    if (r.scorer == Scorer::Verified) {
+      sbow::VerifiedDetection vd = verified_detection(work, query, refs, options.use_motion_prior);
+      r.features = std::move(vd.scores);
+      r.verified_stats = vd.stats;
+    } else {
+      r.features = score_features(query, refs, r.scorer, options.use_motion_prior, &r.score_stats, &r.verified_stats);
+    }
+    // Without references nothing says where a change is: no regions.
+    if (!refs.empty()) r.regions = regions_for(r.features, r.scorer);
+    if (r.scorer == Scorer::Verified) lift_region_peaks(r.features, r.regions);
+    to_query_pixels(image.size(), r.features, r.regions);
+    r.ms["score"] = t.lap();
+    r.ms["total"] = r.ms["localize"] + r.ms["extract"] + r.ms["score"];
+    return r;
+  }
+
+  /// The verified scorer on a query (`image` at the map's size, `query` its features):
+  /// the points it scores (the query's features, then the probe points when
+  /// options().verified.probes) and their scores. Every scorer of an evaluation is compared
+  /// on these points.
+  sbow::VerifiedDetection verified_detection(const cv::Mat& image, const sbow::ImageFeatures& query,
+                                             const std::vector<const sbow::ImageFeatures*>& refs,
+                                             bool use_motion_prior = true) const {
+    require_map("verified_detection");
+    sbow::ScorerOptions so = options_.scorer;
+    so.use_motion_prior = so.use_motion_prior && use_motion_prior && prior_ != nullptr;
+    return sbow::detect_verified(image, query, refs, *extractor_, so.use_motion_prior ? prior_.get() : nullptr, so,
+                                 options_.verified);
+  }
+
+  /// Scores extracted query features against loaded reference keyframes with `scorer`
+  /// (`use_motion_prior` applies to Scorer::Paper, and to the paper term of Verified).
+  /// Positions as in `query`. Verified here scores the given points only (no probe points:
+  /// see verified_detection).
+  std::vector<sbow::FeatureScore> score_features(const sbow::ImageFeatures& query,
+                                                 const std::vector<const sbow::ImageFeatures*>& refs, Scorer scorer,
+                                                 bool use_motion_prior = true, sbow::ScoreStats* paper_stats = nullptr,
+                                                 sbow::VerifiedScoreStats* verified_stats = nullptr) const {
+    require_map("score");
+    switch (scorer) {
+      case Scorer::Verified: {
+        sbow::ScorerOptions so = options_.scorer;
+        so.use_motion_prior = so.use_motion_prior && use_motion_prior && prior_ != nullptr;
+        return sbow::score_verified(query, refs, so.use_motion_prior ? prior_.get() : nullptr, so, options_.verified,
+                                    verified_stats);
+      }
+      case Scorer::Paper: return score_loaded(query, refs, use_motion_prior, paper_stats);
+      case Scorer::PaperNoPrior: return score_loaded(query, refs, false, paper_stats);
+      case Scorer::Random: {
+        std::vector<sbow::FeatureScore> out = score_loaded(query, refs, false, paper_stats);
+        for (std::size_t i = 0; i < out.size(); ++i) out[i].likelihood = random_score(out[i], i);
+        return out;
+      }
+    }
+    return {};
+  }
+
+  /// Change regions of scored features (positions as in `scores`). The verified scorer's
+  /// scores are already calibrated per query; any other scorer's are first standardized
+  /// by the query's own median and MAD, so one grouping threshold serves all.
+  std::vector<sbow::ChangeRegion> regions_for(const std::vector<sbow::FeatureScore>& scores, Scorer scorer,
+                                              cv::Size image_size = {}) const {
+    const cv::Size size = image_size.empty() ? image_size_ : image_size;
+    if (scorer == Scorer::Verified) return sbow::group_regions(scores, size, options_.regions);
+    sbow::RegionOptions o = options_.regions;
+    o.min_score = o.min_z;
+    return sbow::group_regions(standardized(scores), size, o);
+  }
+
+  /// The verified scorer's ranking: a region's best feature carries the region's score plus
+  /// kRegionPeakBonus, so the most likely changes listed first are distinct regions, each
+  /// named once, before any second feature of a region (DetectionResult::features keep
+  /// their order; only likelihoods change).
+  static constexpr float kRegionPeakBonus = 1000.0f;
+  static void lift_region_peaks(std::vector<sbow::FeatureScore>& scores, const std::vector<sbow::ChangeRegion>& regions) {
+    for (const auto& g : regions) {
+      int peak = g.members.front();
+      for (int i : g.members)
+        if (scores[i].likelihood > scores[peak].likelihood) peak = i;
+      scores[peak].likelihood = g.score + kRegionPeakBonus;
+    }
+  }
+
+  /// Scores standardized by their own median and 1.4826 * MAD (at least 1e-6).
+  static std::vector<sbow::FeatureScore> standardized(std::vector<sbow::FeatureScore> scores) {
+    if (scores.empty()) return scores;
+    std::vector<float> v;
+    for (const auto& s : scores) v.push_back(s.likelihood);
+    const auto median = [](std::vector<float> x) {
+      std::nth_element(x.begin(), x.begin() + x.size() / 2, x.end());
+      return x[x.size() / 2];
+    };
+    const float med = median(v);
+    for (float& x : v) x = std::abs(x - med);
+    const float scale = std::max(1.4826f * median(v), 1e-6f);
+    for (auto& s : scores) s.likelihood = (s.likelihood - med) / scale;
+    return scores;
+  }
+
+  /// The image resized to the map's image size when it differs (the scorer compares query
+  /// positions with the keyframes' in map pixels); the same image otherwise.
+  cv::Mat to_map_size(const cv::Mat& image) const {
+    if (image_size_.empty() || image.size() == image_size_) return image;
+    cv::Mat out;
+    const bool shrink = image.cols > image_size_.width;
+    cv::resize(image, out, image_size_, 0, 0, shrink ? cv::INTER_AREA : cv::INTER_LINEAR);
+    return out;
+  }
+
+  /// Positions, scales and boxes from map pixels to a query of `query_size` pixels.
+  void to_query_pixels(cv::Size query_size, std::vector<sbow::FeatureScore>& features,
+                       std::vector<sbow::ChangeRegion>& regions) const {
+    if (image_size_.empty() || query_size == image_size_) return;
+    const float sx = static_cast<float>(query_size.width) / image_size_.width;
+    const float sy = static_cast<float>(query_size.height) / image_size_.height;
+    const float ss = std::sqrt(sx * sy);
+    for (auto& f : features) {
+      f.x *= sx;
+      f.y *= sy;
+      f.scale *= ss;
+    }
+    for (auto& g : regions)
+      g.box = Box(g.box.x0 * sx, g.box.y0 * sy, g.box.x1 * sx, g.box.y1 * sy).clipped(query_size.width, query_size.height);
+  }
+
+  /// SBoW features of a query image (for scoring it several ways, as the evaluation does);
+  /// `sift_descriptors` (optional) receives the float SIFT descriptors, one row per feature.
+  /// A query of another size is resized to the map's first (to_map_size): positions are
+  /// then in map pixels (to_query_pixels maps scores back).
+  sbow::ImageFeatures extract_query(const cv::Mat& image, cv::Mat* sift_descriptors = nullptr) const {
+    require_map("extract_query");
+    check_query_image(image);
+    return extractor_->extract(to_map_size(image), sift_descriptors);
+  }
+
+  /// The map's random projection (B bits, seed) that made its SBoW codes.
+  const sbow::RandomProjection& projection() const { return projection_; }
+
+  /// Scores already-extracted query features against given reference keyframes.
+  std::vector<sbow::FeatureScore> score_against(const sbow::ImageFeatures& query, const std::vector<int>& references,
+                                                bool use_motion_prior, sbow::ScoreStats* stats = nullptr) const {
+    require_map("score");
+    std::vector<sbow::ImageFeatures> loaded;
+    loaded.reserve(references.size());
+    for (int f : references) loaded.push_back(keyframe_features(f));
+    std::vector<const sbow::ImageFeatures*> refs;
+    for (const auto& l : loaded) refs.push_back(&l);
+    return score_loaded(query, refs, use_motion_prior, stats);
+  }
+
+  /// The same with reference keyframe features already loaded (keyframe_features), so a
+  /// caller scoring one query several ways reads each keyframe once.
+  std::vector<sbow::FeatureScore> score_loaded(const sbow::ImageFeatures& query,
+                                               const std::vector<const sbow::ImageFeatures*>& refs,
+                                               bool use_motion_prior, sbow::ScoreStats* stats = nullptr) const {
+    require_map("score");
+    sbow::ScorerOptions so = options_.scorer;
+    so.use_motion_prior = so.use_motion_prior && use_motion_prior && prior_ != nullptr;
+    return sbow::score(query, refs, so.use_motion_prior ? prior_.get() : nullptr, so, stats);
+  }
+
+  /// Each retrieved frame replaced by its nearest allowed keyframe by view index
+  /// (SPEC.md §1); duplicates removed, order kept.
+  std::vector<int> references_for(const std::vector<QueryResult>& retrieved, const DetectOptions& options = {}) const {
+    std::vector<int> kf;
+    for (const auto& f : frames_)
+      if (f.keyframe && allowed(f.index, options)) kf.push_back(f.index);
+    return nearest_keyframes(retrieved, kf);
+  }
+
+  /// Each retrieved frame replaced by its nearest frame of `keyframes` (sorted ascending)
+  /// by view index, the earlier one on a tie; duplicates removed, order kept.
+  static std::vector<int> nearest_keyframes(const std::vector<QueryResult>& retrieved, const std::vector<int>& keyframes) {
+    const std::vector<int>& kf = keyframes;
+    std::vector<int> out;
+    std::set<int> seen;
+    for (const auto& q : retrieved) {
+      if (kf.empty()) break;
+      const auto it = std::lower_bound(kf.begin(), kf.end(), q.frame);
+      int best = it == kf.end() ? kf.back() : *it;
+      if (it != kf.begin() && (it == kf.end() || q.frame - *(it - 1) <= *it - q.frame)) best = *(it - 1);
+      if (seen.insert(best).second) out.push_back(best);
+    }
+    return out;
+  }
+
+  /// Whether a map frame may be used by a query with these options (outside its exclusion).
+  static bool allowed_frame(int frame, const DetectOptions& options) { return allowed(frame, options); }
+
+  /// Features of one keyframe (from memory after a build, lazily from the file after load).
+  sbow::ImageFeatures keyframe_features(int frame) const {
+    const auto it = keyframe_features_.find(frame);
+    if (it != keyframe_features_.end()) return it->second;
+    CHANGEDET_CHECK(store_ && store_->has(frame), "frame " << frame << " is not a keyframe of this map");
+    return store_->load(frame);
+  }
+
+  // ---- persistence -----------------------------------------------------------------
+  static constexpr const char* kFramesSection = "map.frames";
+
+  /// Writes the whole map atomically (temp file + fsync + rename).
+  void save(const std::string& path) const {
+    require_map("save");
+    MapFileWriter w;
+    Json meta = Json::object();
+    meta["changedet_version"] = version();
+    meta["frames"] = frames_.size();
+    meta["keyframes"] = keyframes().size();
+    meta["motion_words"] = prior_ ? prior_->size() : 0;
+    meta["motion_tm"] = prior_ ? prior_->tm() : 0.0;  // the threshold in use (calibrated or set)
+    meta["vocabulary_words"] = vocabulary_ ? vocabulary_->size() : 0;
+    meta["image_width"] = image_size_.width;
+    meta["image_height"] = image_size_.height;
+    meta["parameters"] = options_.to_json();
+    const std::string ms = meta.dump(2);
+    w.add_section("meta", std::vector<std::uint8_t>(ms.begin(), ms.end()));
+
+    ByteWriter fb;
+    fb.put_u64(frames_.size());
+    for (const auto& f : frames_) {
+      fb.put_i32(f.index);
+      fb.put_f64(f.timestamp);
+      fb.put_string(f.image_path);
+      fb.put_u8(f.pose ? 1 : 0);
+      const auto a = f.pose ? f.pose->to_row_major() : std::array<double, 12>{};
+      for (double v : a) fb.put_f64(v);
+      fb.put_u8(static_cast<std::uint8_t>((f.keyframe ? 1 : 0) | (f.anomaly ? 2 : 0)));
+      fb.put_f64(f.curvature_deg);
+    }
+    w.add_section(kFramesSection, fb.take());
+    save_odometry(w, odometry_);
+    if (prior_) prior_->save(w);
+    localizer_->save(w);
+    std::vector<sbow::ImageFeatures> kfs;
+    for (int f : keyframes()) kfs.push_back(keyframe_features(f));
+    sbow::save_keyframes(w, projection_, kfs);
+    w.write(path);
+  }
+
+  /// Opens a map; keyframe features stay in the (memory-mapped) file until used.
+  /// Query-time options (R, K, prior switches) are taken from `query_options` when given.
+  static ChangeDetector load(const std::string& path, const std::optional<ChangeDetectorOptions>& query_options = {}) {
+    auto reader = std::make_shared<MapFileReader>(path);
+    ChangeDetector d(query_options.value_or(ChangeDetectorOptions{}));
+    const auto mv = reader->view("meta");
+    const Json meta = Json::parse(std::string(reinterpret_cast<const char*>(mv.data), mv.size), path + ": section 'meta'");
+    try {
+      const long long w = meta.at("image_width").as_int(), h = meta.at("image_height").as_int();
+      CHANGEDET_CHECK(w >= 1 && h >= 1 && w <= kMaxImageSide && h <= kMaxImageSide,
+                      "image size " << w << "x" << h << " outside 1.." << kMaxImageSide);
+      d.image_size_ = cv::Size(static_cast<int>(w), static_cast<int>(h));
+      if (!query_options) {
+        const Json& p = meta.at("parameters");
+        d.options_.localization.top_r = static_cast<int>(p.at("R").as_int());
+        d.options_.scorer.k = static_cast<int>(p.at("K").as_int());
+        d.options_.bits = static_cast<int>(p.at("B").as_int());
+        d.options_.motion_prior.tm = p.at("Tm").as_number();
+        d.options_.egomotion.curvature_threshold_deg = p.at("Tc").as_number();
+        d.options_.egomotion.curvature_window = static_cast<int>(p.at("L").as_int());
+        d.options_.egomotion.keyframe_step = static_cast<int>(p.at("keyframe_step").as_int());
+        d.options_.scorer.skip_prior_on_anomaly_keyframes = p.at("skip_prior_on_anomaly_keyframes").as_bool();
+      }
+      d.options_.check();
+    } catch (const std::invalid_argument& e) {
+      throw IoError(path + ": section 'meta': " + e.what());
+    }
+    const auto fv = reader->view(kFramesSection);
+    ByteReader fr(fv.data, fv.size, path + ": section '" + kFramesSection + "'");
+    const std::size_t n = fr.get_count(4 + 8 + 8 + 1 + 96 + 1 + 8, "frames");
+    for (std::size_t i = 0; i < n; ++i) {
+      MapFrame f;
+      f.index = fr.get_i32();
+      f.timestamp = fr.get_f64();
+      f.image_path = fr.get_string();
+      const bool has_pose = fr.get_u8() != 0;
+      std::array<double, 12> a{};
+      for (double& v : a) v = fr.get_f64();
+      if (has_pose) {
+        for (double v : a) CHANGEDET_IO_CHECK(std::isfinite(v), fr.context() << ": non-finite pose of frame " << i);
+        f.pose = Pose::from_row_major(a);
+      }
+      const std::uint8_t flags = fr.get_u8();
+      f.keyframe = flags & 1;
+      f.anomaly = flags & 2;
+      f.curvature_deg = fr.get_f64();
+      CHANGEDET_IO_CHECK(f.index == static_cast<int>(i), fr.context() << ": frame " << i << " has index " << f.index);
+      d.frames_.push_back(std::move(f));
+    }
+    fr.expect_end();
+    d.odometry_ = load_odometry(*reader);
+    CHANGEDET_IO_CHECK(d.odometry_.size() == d.frames_.size(),
+                       path << ": section 'egomotion.odometry' holds " << d.odometry_.size() << " frames, the map "
+                            << d.frames_.size());
+    if (reader->has_section(MotionVocabulary::kSection)) {
+      d.prior_ = std::make_shared<MotionVocabulary>(MotionVocabulary::load(*reader));
+      d.prior_given_ = true;
+    }
+    d.localizer_ = std::make_shared<BolcfLocalizer>(BolcfLocalizer::load(*reader));
+    d.vocabulary_ = d.localizer_->index().vocabulary_ptr();
+    for (int f : d.localizer_->index().frames())
+      CHANGEDET_IO_CHECK(f >= 0 && static_cast<std::size_t>(f) < d.frames_.size(),
+                         path << ": section 'bolcf.index' holds frame " << f << ", the map has " << d.frames_.size()
+                              << " frames");
+    d.store_ = std::make_shared<sbow::KeyframeStore>(*reader);
+    d.projection_ = d.store_->projection();
+    d.options_.bits = d.projection_.bits();
+    d.options_.projection_seed = d.projection_.seed();
+    d.extractor_ = std::make_shared<sbow::FeatureExtractor>(d.projection_, d.sbow_extractor_options());
+    for (int k : d.keyframes())
+      CHANGEDET_IO_CHECK(d.store_->has(k), path << ": keyframe " << k << " has no stored features");
+    d.reader_ = std::move(reader);
+    return d;
+  }
+
+ private:
+  struct Timer {
+    std::chrono::steady_clock::time_point t0 = std::chrono::steady_clock::now();
+    double lap() {
+      const auto now = std::chrono::steady_clock::now();
+      const double ms = std::chrono::duration<double, std::milli>(now - t0).count();
+      t0 = now;
+      return ms;
+    }
+  };
+
+  static void report(const Progress& p, const std::string& stage, std::size_t done, std::size_t total) {
+    if (p) p(stage, done, total);
+  }
+
+  void require_map(const char* what) const {
+    CHANGEDET_RUNTIME(localizer_ != nullptr, "ChangeDetector::" << what << ": no map (call build_map or load first)");
+  }
+
+  // Every query: check_image's limits, and at least kMinQuerySide pixels a side.
+  static constexpr int kMinQuerySide = 16;
+  void check_query_image(const cv::Mat& image) const { check_image(image, "query image", kMinQuerySide); }
+  // The random baseline: a uniform score in [0, 1) from the feature's position and index
+  // (seeded, so a run is reproducible; independent of thread order).
+  static float random_score(const sbow::FeatureScore& f, std::size_t i) {
+    std::uint64_t z = 0x9E3779B97F4A7C15ull * (i + 1);
+    std::uint32_t bx, by;
+    std::memcpy(&bx, &f.x, 4);
+    std::memcpy(&by, &f.y, 4);
+    z ^= (static_cast<std::uint64_t>(bx) << 32) | by;
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+    z ^= z >> 31;
+    return static_cast<float>((z >> 40) * (1.0 / 16777216.0));
+  }
+  static void check_top_r(int top_r, const char* what) {
+    CHANGEDET_CHECK(top_r >= 0, what << " must be >= 1, or 0 for the map's R; got " << top_r);
+  }
+
+  static bool allowed(int frame, const DetectOptions& o) {
+    return !(o.exclude_frame >= 0 && o.exclusion > 0 && std::abs(frame - o.exclude_frame) <= o.exclusion);
+  }
+
+  // The sequence's camera, or the documented guess (fx = fy = focal_guess * width).
+  CameraIntrinsics camera_for(const Sequence& sequence, const cv::Mat& image, bool* guessed) const {
+    if (sequence.intrinsics() && sequence.intrinsics()->valid()) return *sequence.intrinsics();
+    *guessed = true;
+    const double f = options_.focal_guess * image.cols;
+    return CameraIntrinsics(f, f, (image.cols - 1) / 2.0, (image.rows - 1) / 2.0, image.cols, image.rows);
+  }
+
+  // Appends frames [first, first + odo.size()) of `sequence` with their odometry as the
+  // next map frames (indices continue from size()).
+  void append_frames(const Sequence& sequence, std::size_t first, const std::vector<OdometryFrame>& odo,
+                     MapBuildStats& st) {
+    for (std::size_t k = 0; k < odo.size(); ++k) {
+      const Frame& f = sequence.frame(first + k);
+      MapFrame m;
+      m.index = static_cast<int>(frames_.size());
+      m.timestamp = f.timestamp;
+      m.image_path = f.image_path;
+      m.pose = f.pose;
+      m.keyframe = odo[k].keyframe;
+      m.anomaly = odo[k].anomaly;
+      m.curvature_deg = odo[k].curvature_deg;
+      OdometryFrame o = odo[k];
+      o.index = m.index;
+      odometry_.push_back(o);
+      frames_.push_back(std::move(m));
+      if (odo[k].keyframe) ++st.keyframes;
+      if (odo[k].anomaly) ++st.anomaly_frames;
+      if (odo[k].status != OdometryStatus::Ok && odo[k].status != OdometryStatus::FirstFrame) ++st.odometry_failures;
+    }
+  }
+
+  sbow::ExtractorOptions sbow_extractor_options() const {
+    sbow::ExtractorOptions e;
+    e.detector = options_.detector;
+    return e;
+  }
+
+  // Extracts keyframe features of frames [first, first+n) of `sequence`; map index = i + offset.
+  void add_keyframe_features(const Sequence& sequence, std::size_t first, std::size_t n, const Progress& progress,
+                             int offset = 0) {
+    std::vector<std::size_t> todo;
+    for (std::size_t i = first; i < first + n; ++i)
+      if (frames_[i + offset].keyframe) todo.push_back(i);
+    std::vector<sbow::ImageFeatures> out(todo.size());
+    // Keyframes are independent: extract them in parallel.
+    cv::parallel_for_(cv::Range(0, static_cast<int>(todo.size())), [&](const cv::Range& r) {
+      for (int k = r.start; k < r.end; ++k) {
+        const std::size_t i = todo[k];
+        sbow::ImageFeatures f = extractor_->extract(sequence.load_image(i));
+        f.frame = static_cast<int>(i) + offset;
+        f.anomaly = frames_[i + offset].anomaly;
+        out[k] = std::move(f);
+      }
+    });
+    for (auto& f : out) keyframe_features_[f.frame] = std::move(f);
+    report(progress, "keyframe features", todo.size(), todo.size());
+  }
+
+  // Before extending a loaded map, pull its keyframe features into memory (save writes all).
+  void materialize_keyframes() {
+    if (!store_) return;
+    for (int k : keyframes())
+      if (!keyframe_features_.count(k)) keyframe_features_[k] = store_->load(k);
+  }
+
+  ChangeDetectorOptions options_;
+  cv::Size image_size_;
+  std::vector<MapFrame> frames_;
+  std::vector<OdometryFrame> odometry_;
+  std::shared_ptr<const MotionVocabulary> prior_;
+  bool prior_given_ = false;
+  std::shared_ptr<const Vocabulary> vocabulary_;
+  std::shared_ptr<BolcfLocalizer> localizer_;
+  sbow::RandomProjection projection_;
+  std::shared_ptr<sbow::FeatureExtractor> extractor_;
+  std::map<int, sbow::ImageFeatures> keyframe_features_;
+  std::shared_ptr<MapFileReader> reader_;
+  std::shared_ptr<sbow::KeyframeStore> store_;
+};
+
+}  // namespace changedet

@@ -1,0 +1,56 @@
+#!/usr/bin/env python3
+"""The table of docs/quality.md from the `changedet evaluate --scorers` JSON files of one
+quality run (scripts/quality.sh): one row per dataset x scorer, QUALITY.md's measures, and
+per dataset whether the default scorer meets issue #14's target (its excess over the ideal
+IAIR at most half the best other scorer's)."""
+import json
+import math
+import pathlib
+import sys
+
+
+def fmt(v, digits=3):
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "n/a"
+    return f"{v:.{digits}f}"
+
+
+def main(folder):
+    rows = []
+    for path in sorted(pathlib.Path(folder).glob("*.json")):
+        ev = json.loads(path.read_text())
+        if "scorers" not in ev:
+            continue
+        rows.append((path.stem, ev))
+    if not rows:
+        print(f"quality_table: no evaluate JSON in {folder}", file=sys.stderr)
+        return 1
+    print("| set | boxes | ideal | scorer | IAIR | IAIR / ideal | median box rank | AUC | AP30 | AP50 | best F1 | ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    verdicts = []
+    for name, ev in rows:
+        ideal = ev["iair_ideal"]
+        for row in ev["scorers"]:
+            if not row["available"]:
+                print(f"| {name} | {ev['boxes']} | {fmt(ideal, 1)} | {row['name']} | n/a: {row.get('note', '')} |||||||")
+                continue
+            print(f"| {name} | {ev['boxes']} | {fmt(ideal, 1)} | {row['name']} | {fmt(row['iair'], 1)} | "
+                  f"{fmt(row['iair_over_ideal'], 2)} | {fmt(row['median_box_rank'], 0)} | {fmt(row['auc'])} | "
+                  f"{fmt(row['ap30'])} | {fmt(row['ap50'])} | {fmt(row['best_f1'])} | {fmt(row['ms'], 1)} |")
+        own = ev["scorers"][0]
+        others = [r for r in ev["scorers"][1:] if r["available"] and r["name"] != "random"]
+        if others and own["iair_over_ideal"] is not None:
+            best = min(others, key=lambda r: r["iair_over_ideal"])
+            ok = own["iair_over_ideal"] - 1 <= 0.5 * (best["iair_over_ideal"] - 1)
+            best_auc = max(others, key=lambda r: r["auc"] or 0)
+            verdicts.append(f"- {name}: {own['name']} {own['iair_over_ideal']:.2f}x ideal vs best other "
+                            f"{best['name']} {best['iair_over_ideal']:.2f}x: halves the excess: "
+                            f"{'yes' if ok else 'no'}; AUC {own['auc']:.3f} vs best other {best_auc['auc']:.3f} "
+                            f"({best_auc['name']})")
+    print()
+    print("\n".join(verdicts))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1] if len(sys.argv) > 1 else "/tmp/changedet_quality"))

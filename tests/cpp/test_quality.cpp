@@ -1,0 +1,142 @@
+// Ground-truthed quality of the default scorer (issue #14): on a small simulated pair-mode
+// set (map traversal + query traversal under other lighting, 640x480), the verified scorer
+// must beat the paper's scorer and the flow-difference baseline on the same localization and
+// the same points, by a margin. The same map serves the facade's region and query-size tests.
+#include <filesystem>
+#include <fstream>
+
+#include <opencv2/imgproc.hpp>
+
+#include "changedet/changedet.hpp"
+#include "changedet/sim.hpp"
+#include "facade_fixture.hpp"
+#include "test_util.hpp"
+
+using namespace changedet;
+
+namespace {
+
+struct PairSet {
+  std::string dir, map;
+};
+
+const PairSet& pair_set() {
+  static const PairSet p = [] {
+    PairSet s;
+    const std::string root = test::facade_shared_root();
+    s.dir = root + "/pair640";
+    s.map = root + "/pair640.map";
+    test::FileLock lock(root + "/pair_lock");
+    if (!std::filesystem::exists(s.dir + "/DONE")) {
+      std::filesystem::remove_all(s.dir);
+      sim::Options o;
+      o.mode = sim::Mode::Pair;
+      o.width = 640;
+      o.height = 480;
+      o.fx = o.fy = 795.0 * 640 / 1024;
+      o.frames = 160;
+      o.seed = 5;
+      sim::simulate(o, s.dir);
+      std::ofstream(s.dir + "/DONE") << "ok\n";
+    }
+    bool fresh = false;
+    if (std::filesystem::exists(s.map)) {
+      try {
+        ChangeDetector::load(s.map);
+        fresh = true;
+      } catch (const std::exception&) {
+      }
+    }
+    if (!fresh) {
+      ChangeDetector det;
+      det.build_map(*Sequence::Open(s.dir));
+      det.save(s.map);
+    }
+    return s;
+  }();
+  return p;
+}
+
+}  // namespace
+
+TEST_CASE("the verified scorer beats the paper's scorer and flow_difference on a simulated pair", "[quality][sim]") {
+  const PairSet& p = pair_set();
+  const ChangeDetector det = ChangeDetector::load(p.map);
+  const eval::TaskSet tasks = eval::TaskSet::Read(p.dir + "/tasks.json");
+  EvaluationOptions eo;
+  eo.scorers = {"paper", "paper_noprior", "flow_difference", "random"};
+  const EvaluationReport rep = evaluate_tasks(det, tasks, p.dir, eo);
+  REQUIRE(rep.scorers.size() == 5);
+  const ScorerRow& v = rep.scorers[0];
+  REQUIRE(v.name == "verified");
+  for (const ScorerRow& o : rep.scorers) {
+    INFO(o.name << ": IAIR " << o.iair << " = " << o.iair / o.iair_ideal << " x ideal, AUC " << o.auc << ", AP30 "
+                << o.regions30.ap << ", " << o.ms << " ms");
+    CHECK(o.available);
+    if (o.name == "verified") continue;
+    // Feature AUC: a clear margin over every other scorer.
+    CHECK(v.auc >= o.auc + 0.05);
+    // Merged ranking and regions: better than each of them.
+    CHECK(v.iair < o.iair);
+    CHECK(v.regions30.ap > o.regions30.ap);
+  }
+  CHECK(v.auc > 0.85);
+  CHECK(v.iair / v.iair_ideal < 2.5);
+  const Json j = rep.to_json();
+  for (const char* k : {"iair_ideal", "auc", "ap30", "ap50", "median_box_rank", "scorer", "scorers"})
+    REQUIRE(j.contains(k));
+  for (const char* k : {"name", "iair", "median_box_rank", "auc", "ap30", "ap50", "ms"})
+    REQUIRE(j.at("scorers").at(std::size_t{0}).contains(k));
+}
+
+TEST_CASE("detect returns change regions, and a query of another size gets results in its own pixels",
+          "[facade][regions][sim]") {
+  const PairSet& p = pair_set();
+  const ChangeDetector det = ChangeDetector::load(p.map);
+  const eval::TaskSet tasks = eval::TaskSet::Read(p.dir + "/tasks.json");
+  const cv::Mat query = cv::imread(p.dir + "/" + tasks.tasks[2].query);
+  const DetectionResult r = det.detect(query);
+  REQUIRE(r.scorer == Scorer::Verified);
+  REQUIRE(!r.regions.empty());
+  for (std::size_t k = 0; k < r.regions.size(); ++k) {
+    const auto& g = r.regions[k];
+    REQUIRE(g.features == static_cast<int>(g.members.size()));
+    REQUIRE((g.box.x0 >= 0 && g.box.x1 <= query.cols && g.box.y0 >= 0 && g.box.y1 <= query.rows && !g.box.empty()));
+    if (k > 0) REQUIRE(g.score <= r.regions[k - 1].score);
+    // Each region's best feature ranks first: it carries the region's score.
+    float best = -1e30f;
+    for (int i : g.members) best = std::max(best, r.features[i].likelihood);
+    REQUIRE(best == Approx(g.score + ChangeDetector::kRegionPeakBonus));
+  }
+  // Probe points: more points than the query's own features.
+  REQUIRE(r.features.size() > det.extract_query(query).size());
+  // The paper's scorer keeps SPEC.md's points and gets regions too.
+  DetectOptions paper;
+  paper.scorer = Scorer::Paper;
+  const DetectionResult rp = det.detect(query, paper);
+  REQUIRE(rp.features.size() == det.extract_query(query).size());
+
+  // Twice the size (each pixel doubled): resized back internally to exactly the map's
+  // image, so every result is the original's, doubled.
+  cv::Mat big;
+  cv::resize(query, big, cv::Size(), 2, 2, cv::INTER_NEAREST);
+  const DetectionResult rb = det.detect(big);
+  REQUIRE(rb.image_size == big.size());
+  REQUIRE(rb.features.size() == r.features.size());
+  for (std::size_t i = 0; i < r.features.size(); ++i) {
+    REQUIRE(rb.features[i].x == Approx(2 * r.features[i].x));
+    REQUIRE(rb.features[i].y == Approx(2 * r.features[i].y));
+    REQUIRE(rb.features[i].scale == Approx(2 * r.features[i].scale));
+    REQUIRE(rb.features[i].likelihood == Approx(r.features[i].likelihood));
+  }
+  REQUIRE(rb.regions.size() == r.regions.size());
+  for (std::size_t k = 0; k < r.regions.size(); ++k) {
+    REQUIRE(rb.regions[k].box.x0 == Approx(2 * r.regions[k].box.x0));
+    REQUIRE(rb.regions[k].box.y1 == Approx(2 * r.regions[k].box.y1));
+  }
+  // Another aspect ratio is stretched to the map's (documented), and still scored.
+  cv::Mat wide;
+  cv::resize(query, wide, cv::Size(800, 450));
+  const DetectionResult rw = det.detect(wide);
+  for (const auto& f : rw.features) REQUIRE((f.x >= 0 && f.x < 800 && f.y >= 0 && f.y < 450));
+}
