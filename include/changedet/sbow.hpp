@@ -288,6 +288,7 @@ struct VerifiedScorerOptions {
   bool support_fill = true;        ///< missing neighbours count as the query's median (else: mean of those found)
   bool probes = true;              ///< detect: add_probe_points before scoring
   int max_probes = 4000;           ///< at most this many probe points per query
+  double probe_spacing = 0.01;     ///< one point per cell of this * width and octave (query features first)
   double probe_inlier_share = 0.8; ///< probes from references with >= this share of the best one's inliers
   int probe_min_inliers = 30;      ///< ... and at least this many (and a moving camera)
   void check() const;              ///< throws std::invalid_argument naming the bad field

@@ -45,6 +45,8 @@ void VerifiedScorerOptions::check() const {
                   "VerifiedScorerOptions.reference_inlier_share must be in [0, 1], got " << reference_inlier_share);
   CHANGEDET_CHECK(probe_min_inliers >= 0 && probe_min_inliers <= 100000,
                   "VerifiedScorerOptions.probe_min_inliers must be in [0, 100000], got " << probe_min_inliers);
+  CHANGEDET_CHECK(std::isfinite(probe_spacing) && probe_spacing > 0 && probe_spacing <= 1,
+                  "VerifiedScorerOptions.probe_spacing must be in (0, 1], got " << probe_spacing);
   CHANGEDET_CHECK(max_probes >= 0 && max_probes <= 1000000,
                   "VerifiedScorerOptions.max_probes must be in [0, 1000000], got " << max_probes);
 }
@@ -575,11 +577,11 @@ ImageFeatures with_probes(const cv::Mat& image, const ImageFeatures& query, cons
   if (query.empty() || g.refs.empty() || options.max_probes == 0) return out;
   const float width = static_cast<float>(query.image_width), height = static_cast<float>(query.image_height);
   // Occupied (place, scale) cells: existing keypoints and accepted probes.
-  const float cell = std::max(2.0f, width / 320);
+  const float cell = std::max(2.0f, static_cast<float>(options.probe_spacing * width));
   std::unordered_set<std::int64_t> occupied;
   const auto key = [&](float x, float y, float log2_scale) {
     const std::int64_t cx = static_cast<std::int64_t>(x / cell), cy = static_cast<std::int64_t>(y / cell);
-    const std::int64_t cs = static_cast<std::int64_t>(std::lround(2 * log2_scale)) + 64;
+    const std::int64_t cs = static_cast<std::int64_t>(std::lround(log2_scale)) + 64;  // octaves
     return (cx << 40) ^ (cy << 16) ^ cs;
   };
   for (std::size_t i = 0; i < query.size(); ++i) occupied.insert(key(g.qpts[i].x, g.qpts[i].y, g.qls[i]));

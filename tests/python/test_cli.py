@@ -90,6 +90,37 @@ def test_pipeline_end_to_end(cli, tmp_path):
     assert all(abs(f - t0["query_frame"]) > 60 for f in det["references"])
     assert {"localize", "extract", "score"} <= set(det["ms"])
     assert overlay.stat().st_size > 1000
+    # Change regions (INTERFACES.md): box in query pixels, score, feature count, best first.
+    assert det["scorer"] == "verified"
+    for g in det["regions"]:
+        x0, y0, x1, y1 = g["box"]
+        assert 0 <= x0 < x1 <= 320 and 0 <= y0 < y1 <= 240 and g["features"] >= 1
+    assert [g["score"] for g in det["regions"]] == sorted((g["score"] for g in det["regions"]), reverse=True)
+    # The paper's scorer on request; an unknown scorer is a usage error.
+    r = run(cli, "detect", "--map", str(m), "--tasks", str(data / "tasks.json"), "--task", "0", "--json", "-",
+            "--scorer", "paper")
+    assert r.returncode == 0, r.stderr
+    paper = json.loads(r.stdout)
+    assert paper["scorer"] == "paper" and len(paper["features"]) <= len(det["features"])  # no probe points
+    r = run(cli, "detect", "--map", str(m), "--tasks", str(data / "tasks.json"), "--task", "0", "--scorer", "best")
+    assert r.returncode == 2 and "best" in r.stderr
+
+    # Every scorer on the same localization and points, in one run.
+    r = run(cli, "evaluate", "--dataset", str(data), "--map", str(m), "--json", "-", "--max-tasks", "4",
+            "--scorers", "paper,paper_noprior,random,flow_difference,median_background")
+    assert r.returncode == 0, r.stderr
+    ev = json.loads(r.stdout)
+    assert [row["name"] for row in ev["scorers"]] == ["verified", "paper", "paper_noprior", "random",
+                                                       "flow_difference", "median_background"]
+    for key in ("iair_ideal", "auc", "ap30", "ap50", "median_box_rank"):
+        assert key in ev
+    assert ev["scorers"][0]["iair"] == ev["iair"]
+    for row in ev["scorers"][:5]:
+        assert {"name", "iair", "median_box_rank", "auc", "ap30", "ap50", "ms"} <= set(row) and row["available"]
+    # A moving camera is no static viewpoint: the median background says so instead of a number.
+    assert not ev["scorers"][5]["available"] and "static viewpoint" in ev["scorers"][5]["note"]
+    r = run(cli, "evaluate", "--dataset", str(data), "--map", str(m), "--scorers", "paper,best")
+    assert r.returncode == 2 and "best" in r.stderr
 
     r = run(cli, "evaluate", "--dataset", str(data), "--map", str(m), "--json", "-", "--sweep-r", "1,5",
             "--sweep-bits", "32,128", "--sweep-keyframe-step", "5,10", "--max-tasks", "6")

@@ -66,6 +66,41 @@ def test_detect_scores_every_feature(loop, detector):
     assert len(ranked) == 5 and ranked[0].distance <= ranked[-1].distance
 
 
+def test_regions_as_a_notebook_user_reads_them(loop, detector):
+    tasks, t = first_task(loop)
+    img = cd.Sequence.open(str(loop)).load_image(t["query_frame"])
+    opts = cd.DetectOptions()
+    opts.exclude_frame = t["query_frame"]
+    opts.exclusion = tasks["exclusion"]
+    r = detector.detect(img, opts)
+    assert r.scorer == "verified" and r.image_size == (img.shape[1], img.shape[0])
+    # regions, best first: boxes as a numpy array, scores, and the objects behind them
+    assert r.boxes.dtype == np.float32 and r.boxes.shape == (len(r.regions), 4)
+    assert r.region_scores.shape == (len(r.regions),)
+    assert np.all(np.diff(r.region_scores) <= 0)
+    for g, box in zip(r.regions, r.boxes):
+        assert g.features == len(g.members) >= 1
+        assert np.allclose(box, [g.box.x0, g.box.y0, g.box.x1, g.box.y1])
+        assert 0 <= box[0] < box[2] <= img.shape[1] and 0 <= box[1] < box[3] <= img.shape[0]
+        # every member of a region lies in its box
+        assert all(g.box.x0 <= r.xy[i, 0] <= g.box.x1 and g.box.y0 <= r.xy[i, 1] <= g.box.y1 for i in g.members)
+    # the overlay draws the regions
+    plain = cd.render_overlay(img, r.features)
+    drawn = cd.render_overlay(img, r.features, regions=r.regions)
+    assert drawn.shape == img.shape and (len(r.regions) == 0 or np.any(drawn != plain))
+    # the paper's scorer, chosen per query
+    opts.scorer = "paper"
+    rp = detector.detect(img, opts)
+    assert rp.scorer == "paper" and len(rp) <= len(r)
+    with pytest.raises(ValueError, match="unknown scorer"):
+        opts.scorer = "best"
+    # a query from another camera size: results in its own pixels
+    big = np.ascontiguousarray(np.repeat(np.repeat(img, 2, axis=0), 2, axis=1))
+    rb = detector.detect(big, cd.DetectOptions())
+    assert rb.image_size == (2 * img.shape[1], 2 * img.shape[0])
+    assert rb.xy[:, 0].max() < big.shape[1] and rb.xy[:, 1].max() < big.shape[0]
+
+
 def test_bad_images_raise_value_error(detector):
     with pytest.raises(ValueError, match="uint8"):
         detector.detect(np.zeros((20, 20), dtype=np.float32))

@@ -172,6 +172,8 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
   else if (key == "verified_min_inliers") o.verified.min_inliers = integer();
   else if (key == "verified_ransac_iterations") o.verified.ransac_iterations = integer();
   else if (key == "verified_probes") o.verified.probes = flag();
+  else if (key == "verified_probe_spacing") o.verified.probe_spacing = number();
+  else if (key == "verified_max_probes") o.verified.max_probes = integer();
   else if (key == "verified_support_fill") o.verified.support_fill = flag();
   else if (key == "verified_probe_min_inliers") o.verified.probe_min_inliers = integer();
   else if (key == "verified_reference_inlier_share") o.verified.reference_inlier_share = number();
