@@ -64,15 +64,7 @@ int run(const Args& a) {
     std::stringstream ss(a.get("scorers"));
     std::string tok;
     while (std::getline(ss, tok, ',')) {
-      const bool known = tok == "flow_difference" || tok == "median_background" || [&] {
-        try {
-          parse_scorer(tok);
-          return true;
-        } catch (const std::invalid_argument&) {
-          return false;
-        }
-      }();
-      if (!known)
+      if (!is_evaluation_scorer(tok))
         throw UsageError("--scorers: unknown scorer '" + tok +
                          "' (verified, default, paper, paper_noprior, random, flow_difference, median_background)");
       eo.scorers.push_back(tok);

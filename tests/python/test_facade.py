@@ -48,12 +48,18 @@ def first_task(loop):
     return tasks, tasks["tasks"][0]
 
 
-def test_detect_scores_every_feature(loop, detector):
+def first_query(loop):
+    """Task 0's query image and the options that leave its own frames out of the map."""
     tasks, t = first_task(loop)
     img = cd.Sequence.open(str(loop)).load_image(t["query_frame"])
     opts = cd.DetectOptions()
     opts.exclude_frame = t["query_frame"]
     opts.exclusion = tasks["exclusion"]
+    return tasks, t, img, opts
+
+
+def test_detect_scores_every_feature(loop, detector):
+    tasks, t, img, opts = first_query(loop)
     r = detector.detect(img, opts)
     assert r.xy.dtype == np.float32 and r.xy.shape == (len(r), 2)
     assert r.likelihood.shape == (len(r),) and np.all(np.isfinite(r.likelihood))
@@ -67,11 +73,7 @@ def test_detect_scores_every_feature(loop, detector):
 
 
 def test_regions_as_a_notebook_user_reads_them(loop, detector):
-    tasks, t = first_task(loop)
-    img = cd.Sequence.open(str(loop)).load_image(t["query_frame"])
-    opts = cd.DetectOptions()
-    opts.exclude_frame = t["query_frame"]
-    opts.exclusion = tasks["exclusion"]
+    _, _, img, opts = first_query(loop)
     r = detector.detect(img, opts)
     assert r.scorer == "verified" and r.image_size == (img.shape[1], img.shape[0])
     # regions, best first: boxes as a numpy array, scores, and the objects behind them

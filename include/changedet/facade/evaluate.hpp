@@ -350,10 +350,7 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
     std::vector<std::string> names{scorer_name(detector.options().scorer_kind)};
     for (const std::string& name : options.scorers) {
       const std::string canonical = name == "default" ? scorer_name(Scorer::Verified) : name;
-      CHANGEDET_CHECK(canonical == "flow_difference" || canonical == "median_background" || [&] {
-        parse_scorer(canonical);
-        return true;
-      }(), "evaluate_tasks: unknown scorer '" << name << "'");
+      CHANGEDET_CHECK(is_evaluation_scorer(canonical), "evaluate_tasks: unknown scorer '" << name << "'");
       if (std::find(names.begin(), names.end(), canonical) == names.end()) names.push_back(canonical);
     }
     for (const std::string& name : names) {

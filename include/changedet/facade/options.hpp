@@ -46,6 +46,18 @@ inline Scorer parse_scorer(const std::string& name) {
   throw std::invalid_argument("unknown scorer '" + name + "' (verified, default, paper, paper_noprior, random)");
 }
 
+/// Whether `name` is a scorer evaluate_tasks can compare: parse_scorer's names and the image
+/// baselines "flow_difference" and "median_background".
+inline bool is_evaluation_scorer(const std::string& name) {
+  if (name == "flow_difference" || name == "median_background") return true;
+  try {
+    parse_scorer(name);
+    return true;
+  } catch (const std::invalid_argument&) {
+    return false;
+  }
+}
+
 /// Every parameter of the pipeline, grouped per component (defaults = SPEC.md).
 struct ChangeDetectorOptions {
   EgoMotionOptions egomotion;          ///< VO, curvature window L, Tc, keyframe step
