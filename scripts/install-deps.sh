@@ -7,6 +7,7 @@ packages=(
   build-essential cmake pkg-config
   libopencv-dev libeigen3-dev libflann-dev
   catch2 pybind11-dev python3-dev python3-numpy python3-pytest python3-matplotlib
+  python3-pandas python3-tqdm python3-nbclient python3-nbformat python3-ipykernel
   opencv-doc libonnx-testdata python3-opencv
 )
 if [ "${CHANGEDET_WITH_CLANG:-0}" = 1 ]; then

@@ -184,9 +184,12 @@ class Vocabulary {
   Vocabulary(Vocabulary&&) noexcept;
   Vocabulary& operator=(Vocabulary&&) noexcept;
 
-  /// Trains on N x D CV_32F descriptors (N >= 2, finite values).
+  /// Trains on N x D CV_32F descriptors (N >= 2, finite values). progress(words, at most),
+  /// when given, is called after every node split (from worker threads, one call at a time);
+  /// an exception it throws stops the training and is rethrown.
   static Vocabulary train(const cv::Mat& descriptors, const VocabularyOptions& options = {},
-                          VocabularyStats* stats = nullptr);
+                          VocabularyStats* stats = nullptr,
+                          const std::function<void(std::size_t, std::size_t)>& progress = {});
 
   int size() const;       ///< number of words W
   int dimension() const;  ///< D
@@ -234,9 +237,15 @@ class Vocabulary {
   std::unique_ptr<Impl> impl_;
 };
 
+/// progress(stage, done, total) of the BoLCF builds (stages below); called from worker threads,
+/// one call at a time; an exception it throws stops the work and is rethrown.
+using BolcfProgress = std::function<void(const std::string& stage, std::size_t done, std::size_t total)>;
+
 /// Extracts the features of every frame of `seq` (in parallel) and trains a vocabulary.
+/// progress: "vocabulary features" after every frame, "vocabulary" after every node split.
 Vocabulary train_vocabulary(const Sequence& seq, const LocalFeatureExtractor& extractor,
-                            const VocabularyOptions& options = {}, VocabularyStats* stats = nullptr);
+                            const VocabularyOptions& options = {}, VocabularyStats* stats = nullptr,
+                            const BolcfProgress& progress = {});
 
 // ---------------------------------------------------------------------------------------
 // NBNN index
@@ -360,9 +369,11 @@ class BolcfLocalizer {
   /// Builds the localization part of a map from every frame of `seq` (frame ids are the
   /// frame indices). Without a vocabulary, one is trained on the sequence's own frames
   /// (stats->trained_on_map). A given vocabulary must match the extractor's dimension.
+  /// progress: train_vocabulary's stages (when it trains one), then "localization index"
+  /// after every indexed frame (see BolcfProgress).
   static BolcfLocalizer build(const Sequence& seq, const BolcfOptions& options,
                               std::shared_ptr<const Vocabulary> vocabulary = nullptr,
-                              BolcfBuildStats* stats = nullptr);
+                              BolcfBuildStats* stats = nullptr, const BolcfProgress& progress = {});
 
   void add_image(int frame, const cv::Mat& image);
   std::vector<QueryResult> localize(const cv::Mat& image, const QueryOptions& options = {},

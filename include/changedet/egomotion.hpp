@@ -9,6 +9,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -247,8 +248,10 @@ class VisualOdometry {
   OdometryFrame process(const cv::Mat& image);
   /// A whole sequence (from frame `first`, at most `count` frames; 0 = all): process every
   /// frame, then metric scale (poses or speed, see options), curvature, anomaly flags and
-  /// keyframes. Images are loaded gray.
-  std::vector<OdometryFrame> run(const Sequence& sequence, std::size_t first = 0, std::size_t count = 0);
+  /// keyframes. Images are loaded gray. progress(done, total), when given, is called from the
+  /// calling thread after every frame; an exception it throws stops the run.
+  std::vector<OdometryFrame> run(const Sequence& sequence, std::size_t first = 0, std::size_t count = 0,
+                                 const std::function<void(std::size_t, std::size_t)>& progress = {});
 
   const std::vector<OdometryFrame>& frames() const { return frames_; }
   const KltTracker& tracker() const { return tracker_; }

@@ -6,6 +6,7 @@
 #include "changedet/core.hpp"
 #include "changedet/egomotion.hpp"
 #include "numpy_cv.hpp"
+#include "progress.hpp"
 #include "registry.hpp"
 
 namespace py = pybind11;
@@ -183,9 +184,16 @@ CHANGEDET_PYTHON_BINDINGS(10, egomotion) {
             return vo.process(img);
           },
           py::arg("image"), "Next frame; bad frames are reported by status.")
-      .def("run", &VisualOdometry::run, py::arg("sequence"), py::arg("first") = 0, py::arg("count") = 0,
-           py::call_guard<py::gil_scoped_release>(),
-           "Whole sequence: odometry, metric scale (poses/speed), curvature, anomaly flags, keyframes.")
+      .def(
+          "run",
+          [](VisualOdometry& vo, const Sequence& seq, std::size_t first, std::size_t count, py::object progress) {
+            const auto cb = python::progress_callback<std::size_t, std::size_t>(progress);
+            py::gil_scoped_release release;
+            return vo.run(seq, first, count, cb);
+          },
+          py::arg("sequence"), py::arg("first") = 0, py::arg("count") = 0, py::arg("progress") = py::none(),
+          "Whole sequence: odometry, metric scale (poses/speed), curvature, anomaly flags, keyframes. "
+          "progress(done, total) after every frame; Ctrl-C stops it there (KeyboardInterrupt).")
       .def_property_readonly("frames", &VisualOdometry::frames)
       .def_property_readonly("tracker", py::overload_cast<>(&VisualOdometry::tracker, py::const_),
                              py::return_value_policy::reference_internal)

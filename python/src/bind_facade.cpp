@@ -4,6 +4,7 @@
 
 #include "changedet/changedet.hpp"
 #include "numpy_cv.hpp"
+#include "progress.hpp"
 #include "registry.hpp"
 
 namespace py = pybind11;
@@ -166,26 +167,23 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def(
           "build_map",
           [](ChangeDetector& d, const Sequence& seq, py::object progress) {
-            ChangeDetector::Progress cb;
-            if (!progress.is_none()) {
-              cb = [progress](const std::string& stage, std::size_t done, std::size_t total) {
-                py::gil_scoped_acquire gil;
-                progress(stage, done, total);
-              };
-            }
+            const auto cb = python::progress_callback<const std::string&, std::size_t, std::size_t>(progress);
             py::gil_scoped_release release;
             return d.build_map(seq, cb);
           },
           py::arg("sequence"), py::arg("progress") = py::none(),
           "Ego-motion, motion prior, BoLCF vocabulary + index and SBoW keyframe features. "
-          "progress(stage, done, total) is called from time to time.")
+          "progress(stage, done, total) is called after every frame of each stage (see "
+          "changedet.progress.tqdm_callback); Ctrl-C raises KeyboardInterrupt within a frame or so "
+          "and leaves the detector without a map.")
       .def(
           "add_frames",
-          [](ChangeDetector& d, const Sequence& seq, std::size_t first, std::size_t count) {
+          [](ChangeDetector& d, const Sequence& seq, std::size_t first, std::size_t count, py::object progress) {
+            const auto cb = python::progress_callback<const std::string&, std::size_t, std::size_t>(progress);
             py::gil_scoped_release release;
-            return d.add_frames(seq, first, count);
+            return d.add_frames(seq, first, count, cb);
           },
-          py::arg("sequence"), py::arg("first") = 0, py::arg("count") = 0)
+          py::arg("sequence"), py::arg("first") = 0, py::arg("count") = 0, py::arg("progress") = py::none())
       .def(
           "set_motion_prior",
           [](ChangeDetector& d, std::shared_ptr<MotionVocabulary> p) { d.set_motion_prior(std::move(p)); },
@@ -250,15 +248,18 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
   m.def(
       "evaluate",
       [](const ChangeDetector& d, const std::string& dataset, const std::string& tasks_file,
-         const EvaluationOptions& o) {
+         const EvaluationOptions& o, py::object progress) {
         const eval::TaskSet ts = eval::TaskSet::Read(tasks_file.empty() ? dataset + "/tasks.json" : tasks_file);
+        const auto cb = python::progress_callback<const std::string&, std::size_t, std::size_t>(progress);
         EvaluationReport rep;
         {
           py::gil_scoped_release release;
-          rep = evaluate_tasks(d, ts, dataset, o);
+          rep = evaluate_tasks(d, ts, dataset, o, cb);
         }
         return json_to_python(rep.to_json());
       },
       py::arg("detector"), py::arg("dataset"), py::arg("tasks") = "", py::arg("options") = EvaluationOptions{},
-      "The paper's protocol on a dataset with tasks.json; returns the `changedet evaluate` JSON as a dict.");
+      py::arg("progress") = py::none(),
+      "The paper's protocol on a dataset with tasks.json; returns the `changedet evaluate` JSON as a dict; "
+      "progress(stage, done, total) after every task.");
 }

@@ -5,6 +5,7 @@
 
 #include "changedet/sim.hpp"
 #include "numpy_cv.hpp"
+#include "progress.hpp"
 #include "registry.hpp"
 
 namespace py = pybind11;
@@ -178,12 +179,7 @@ CHANGEDET_PYTHON_BINDINGS(10, sim) {
       .def(
           "write",
           [](const sim::Simulator& sm, const std::string& dir, py::object progress) {
-            std::function<void(std::size_t, std::size_t)> cb;
-            if (!progress.is_none())
-              cb = [progress](std::size_t done, std::size_t total) {
-                py::gil_scoped_acquire acquire;
-                progress(done, total);
-              };
+            const auto cb = python::progress_callback<std::size_t, std::size_t>(progress);
             py::gil_scoped_release release;
             return sm.write(dir, cb);
           },
@@ -194,7 +190,7 @@ CHANGEDET_PYTHON_BINDINGS(10, sim) {
   s.def(
       "simulate",
       [](const std::string& dir, int frames, std::uint64_t seed, int width, int height, const std::string& mode,
-         const std::string& image_format, py::object options) {
+         const std::string& image_format, py::object options, py::object progress) {
         sim::Options o = options.is_none() ? sim::Options() : options.cast<sim::Options>();
         if (options.is_none()) {
           o.frames = frames;
@@ -205,13 +201,16 @@ CHANGEDET_PYTHON_BINDINGS(10, sim) {
           o.mode = sim::mode_from_string(mode);
           o.image_format = image_format;
         }
+        const auto cb = python::progress_callback<std::size_t, std::size_t>(progress);
         py::gil_scoped_release release;
-        return sim::simulate(o, dir);
+        return sim::simulate(o, dir, cb);
       },
       py::arg("dir"), py::arg("frames") = 3000, py::arg("seed") = 1, py::arg("width") = 1024, py::arg("height") = 768,
       py::arg("mode") = "loop", py::arg("image_format") = "jpg", py::arg("options") = py::none(),
+      py::arg("progress") = py::none(),
       "Simulates a dataset into a folder (like `changedet simulate`). With `options`, the other "
-      "arguments are ignored. fx = fy = 795 * width / 1024.");
+      "arguments are ignored. fx = fy = 795 * width / 1024. progress(done, total) after each batch of "
+      "frames; Ctrl-C stops it there (KeyboardInterrupt).");
 
   s.def(
       "render_frame",

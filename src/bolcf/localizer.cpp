@@ -2,6 +2,7 @@
 // a sequence, config files, and the map sections bolcf.*.
 #include <atomic>
 #include <chrono>
+#include <mutex>
 
 #include <opencv2/core/persistence.hpp>
 
@@ -42,7 +43,8 @@ std::vector<std::size_t> spread_frames(std::size_t n, std::size_t max_frames) {
   return out;
 }
 
-// Runs fn(i, image) for the listed frames; in parallel unless the source is a video.
+// Runs fn(i, image) for the listed frames; in parallel unless the source is a video. After the
+// first exception the remaining frames are skipped and it is rethrown.
 void for_frames(const Sequence& seq, const std::vector<std::size_t>& frames,
                 const std::function<void(std::size_t, const cv::Mat&)>& fn) {
   if (seq.kind() == "video") {
@@ -50,14 +52,16 @@ void for_frames(const Sequence& seq, const std::vector<std::size_t>& frames,
     return;
   }
   std::exception_ptr error;
+  std::atomic<bool> failed{false};
   std::mutex mutex;
   cv::parallel_for_(cv::Range(0, static_cast<int>(frames.size())), [&](const cv::Range& r) {
-    for (int k = r.start; k < r.end; ++k) {
+    for (int k = r.start; k < r.end && !failed; ++k) {
       try {
         fn(static_cast<std::size_t>(k), seq.load_image(frames[k]));
       } catch (...) {
         std::lock_guard<std::mutex> lock(mutex);
         if (!error) error = std::current_exception();
+        failed = true;
       }
     }
   });
@@ -123,7 +127,7 @@ Json BolcfOptions::to_json() const {
 }
 
 Vocabulary train_vocabulary(const Sequence& seq, const LocalFeatureExtractor& extractor, const VocabularyOptions& options,
-                            VocabularyStats* stats) {
+                            VocabularyStats* stats, const BolcfProgress& progress) {
   options.check();
   CHANGEDET_CHECK(!seq.empty(), "train_vocabulary: the sequence " << seq.path() << " has no frames");
   // One image tells how many descriptors a frame gives.
@@ -131,10 +135,19 @@ Vocabulary train_vocabulary(const Sequence& seq, const LocalFeatureExtractor& ex
   CHANGEDET_RUNTIME(first.size() > 0, "train_vocabulary: the extractor gave no descriptors for " << seq.path());
   const auto frames = spread_frames(seq.size(), std::max<std::size_t>(1, options.max_train_descriptors / first.size()));
   std::vector<cv::Mat> desc(frames.size());
-  for_frames(seq, frames, [&](std::size_t k, const cv::Mat& img) { desc[k] = extractor.extract(img).descriptors; });
+  std::mutex mutex;
+  std::size_t extracted = 0;
+  for_frames(seq, frames, [&](std::size_t k, const cv::Mat& img) {
+    desc[k] = extractor.extract(img).descriptors;
+    if (!progress) return;
+    std::lock_guard<std::mutex> lock(mutex);
+    progress("vocabulary features", ++extracted, frames.size());
+  });
   cv::Mat all;
   cv::vconcat(desc, all);
-  return Vocabulary::train(all, options, stats);
+  std::function<void(std::size_t, std::size_t)> on_split;
+  if (progress) on_split = [&](std::size_t words, std::size_t most) { progress("vocabulary", words, most); };
+  return Vocabulary::train(all, options, stats, on_split);
 }
 
 BolcfLocalizer::BolcfLocalizer(std::unique_ptr<LocalFeatureExtractor> extractor, std::shared_ptr<const Vocabulary> vocabulary)
@@ -146,12 +159,13 @@ BolcfLocalizer::BolcfLocalizer(std::unique_ptr<LocalFeatureExtractor> extractor,
 }
 
 BolcfLocalizer BolcfLocalizer::build(const Sequence& seq, const BolcfOptions& options,
-                                     std::shared_ptr<const Vocabulary> vocabulary, BolcfBuildStats* stats) {
+                                     std::shared_ptr<const Vocabulary> vocabulary, BolcfBuildStats* stats,
+                                     const BolcfProgress& progress) {
   CHANGEDET_CHECK(!seq.empty(), "BolcfLocalizer::build: the sequence " << seq.path() << " has no frames");
   auto extractor = LocalFeatureExtractor::Create(options.features);
   BolcfBuildStats st;
   if (!vocabulary) {
-    vocabulary = std::make_shared<const Vocabulary>(train_vocabulary(seq, *extractor, options.vocabulary, &st.vocabulary));
+    vocabulary = std::make_shared<const Vocabulary>(train_vocabulary(seq, *extractor, options.vocabulary, &st.vocabulary, progress));
     st.trained_on_map = true;
   }
   BolcfLocalizer loc(std::move(extractor), vocabulary);
@@ -159,12 +173,17 @@ BolcfLocalizer BolcfLocalizer::build(const Sequence& seq, const BolcfOptions& op
   for (std::size_t i = 0; i < frames.size(); ++i) frames[i] = i;
   std::vector<std::vector<std::uint32_t>> codes(frames.size());
   std::atomic<long long> extract_us{0};
+  std::mutex progress_mutex;
+  std::size_t indexed = 0;
   for_frames(seq, frames, [&](std::size_t k, const cv::Mat& img) {
     const auto t0 = std::chrono::steady_clock::now();
     const LocalFeatures f = loc.extractor_->extract(img);
     extract_us += static_cast<long long>(ms_since(t0) * 1000);
     CHANGEDET_RUNTIME(f.size() > 0, "BolcfLocalizer::build: no descriptors for frame " << k << " of " << seq.path());
     codes[k] = vocabulary->encode(f.descriptors);
+    if (!progress) return;
+    std::lock_guard<std::mutex> lock(progress_mutex);
+    progress("localization index", ++indexed, frames.size());
   });
   for (std::size_t k = 0; k < frames.size(); ++k) loc.index_.add(static_cast<int>(frames[k]), codes[k]);
   st.frames = loc.index_.size();

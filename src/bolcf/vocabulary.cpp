@@ -1,7 +1,9 @@
 // Hierarchical k-means vocabulary (vocabulary tree) with up to 2^20 leaves = words.
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
+#include <exception>
 #include <limits>
 #include <mutex>
 #include <numeric>
@@ -230,7 +232,8 @@ void split_node(const cv::Mat& data, const std::vector<int>& idx, int k, const V
 
 }  // namespace
 
-Vocabulary Vocabulary::train(const cv::Mat& descriptors, const VocabularyOptions& options, VocabularyStats* stats) {
+Vocabulary Vocabulary::train(const cv::Mat& descriptors, const VocabularyOptions& options, VocabularyStats* stats,
+                             const std::function<void(std::size_t, std::size_t)>& progress) {
   const auto t0 = std::chrono::steady_clock::now();
   options.check();
   CHANGEDET_CHECK(descriptors.type() == CV_32F && descriptors.dims == 2,
@@ -270,13 +273,31 @@ Vocabulary Vocabulary::train(const cv::Mat& descriptors, const VocabularyOptions
     if (to_split.empty()) break;
     std::vector<cv::Mat> means(to_split.size());
     std::vector<std::vector<std::vector<int>>> groups(to_split.size());
+    // progress: the words made so far (leaves before this level + children of the splits done).
+    long long words_done = leaves;
+    for (int i : to_split) words_done -= std::min(options.branching, static_cast<int>(level[i].idx.size())) - 1;
+    const auto most = static_cast<std::size_t>(std::min<long long>(options.words, data.rows));
+    std::mutex mutex;
+    std::exception_ptr error;
+    std::atomic<bool> failed{false};
     cv::parallel_for_(cv::Range(0, static_cast<int>(to_split.size())), [&](const cv::Range& r) {
-      for (int s = r.start; s < r.end; ++s) {
-        const Pending& p = level[to_split[s]];
-        const int k = std::min(options.branching, static_cast<int>(p.idx.size()));
-        split_node(data, p.idx, k, options, options.seed * 1000003ull + static_cast<std::uint64_t>(p.node), means[s], groups[s]);
+      for (int s = r.start; s < r.end && !failed; ++s) {
+        try {
+          const Pending& p = level[to_split[s]];
+          const int k = std::min(options.branching, static_cast<int>(p.idx.size()));
+          split_node(data, p.idx, k, options, options.seed * 1000003ull + static_cast<std::uint64_t>(p.node), means[s], groups[s]);
+          if (!progress) continue;
+          std::lock_guard<std::mutex> lock(mutex);
+          words_done += static_cast<long long>(groups[s].size()) - 1;
+          progress(static_cast<std::size_t>(std::max<long long>(words_done, 0)), most);
+        } catch (...) {
+          std::lock_guard<std::mutex> lock(mutex);
+          if (!error) error = std::current_exception();
+          failed = true;
+        }
       }
     });
+    if (error) std::rethrow_exception(error);
     std::vector<Pending> next;
     for (std::size_t s = 0; s < to_split.size(); ++s) {
       Pending& p = level[to_split[s]];
@@ -299,6 +320,7 @@ Vocabulary Vocabulary::train(const cv::Mat& descriptors, const VocabularyOptions
   }
   cv::vconcat(rows, im.centroids);
   im.finish();
+  if (progress) progress(static_cast<std::size_t>(v.size()), static_cast<std::size_t>(v.size()));
   if (stats) {
     stats->descriptors = static_cast<std::size_t>(data.rows);
     stats->words = v.size();

@@ -216,13 +216,17 @@ OdometryFrame VisualOdometry::process(const cv::Mat& image) {
   return f;
 }
 
-std::vector<OdometryFrame> VisualOdometry::run(const Sequence& seq, std::size_t first, std::size_t count) {
+std::vector<OdometryFrame> VisualOdometry::run(const Sequence& seq, std::size_t first, std::size_t count,
+                                               const std::function<void(std::size_t, std::size_t)>& progress) {
   CHANGEDET_CHECK(first < seq.size() || (seq.empty() && first == 0),
                   "VisualOdometry::run: first frame " << first << " beyond the " << seq.size() << " frames of "
                                                       << seq.path());
   const std::size_t n = count == 0 ? seq.size() - first : std::min(count, seq.size() - first);
   reset();
-  for (std::size_t i = 0; i < n; ++i) process(seq.load_image(first + i, cv::IMREAD_GRAYSCALE));
+  for (std::size_t i = 0; i < n; ++i) {
+    process(seq.load_image(first + i, cv::IMREAD_GRAYSCALE));
+    if (progress) progress(i + 1, n);
+  }
 
   bool all_poses = n > 0;
   for (std::size_t i = 0; i < n; ++i) all_poses = all_poses && seq.frame(first + i).pose.has_value();

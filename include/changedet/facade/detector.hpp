@@ -99,6 +99,12 @@ class ChangeDetector {
   /// keyframes), the motion prior (unless given with set_motion_prior or disabled),
   /// the BoLCF vocabulary (unless given with set_vocabulary: then it is trained on the
   /// map's own frames, and the stats say so) and index, and SBoW features of keyframes.
+  /// progress(stage, done, total) is called after every frame of "odometry", around "motion
+  /// prior", after every frame of "vocabulary features" and node split of "vocabulary" (when
+  /// the vocabulary is trained on the map), after every frame of "localization index" and
+  /// "keyframe features" (all but odometry from worker threads, one call at a time); an
+  /// exception it throws stops the build (the detector is then left with no map) and is
+  /// rethrown.
   MapBuildStats build_map(const Sequence& input, const Progress& progress = nullptr) {
     options_.check();
     MapBuildStats st;
@@ -114,6 +120,15 @@ class ChangeDetector {
     frames_.clear();
     keyframe_features_.clear();
     reader_.reset();
+    // A build that throws (bad input, or a progress callback cancelling it) leaves no map.
+    localizer_.reset();
+    struct NoMapOnThrow {
+      ChangeDetector* d;
+      bool done = false;
+      ~NoMapOnThrow() {
+        if (!done) d->localizer_.reset();
+      }
+    } no_map_on_throw{this};
 
     // 1. Ego-motion.
     report(progress, "odometry", 0, sequence.size());
@@ -121,14 +136,15 @@ class ChangeDetector {
     const cv::Mat first = sequence.load_image(0, cv::IMREAD_GRAYSCALE);
     image_size_ = first.size();
     VisualOdometry vo(camera_for(sequence, first, &st.intrinsics_guessed), options_.egomotion);
-    const std::vector<OdometryFrame> odo = vo.run(sequence);
+    const std::vector<OdometryFrame> odo =
+        vo.run(sequence, 0, 0, [&](std::size_t done, std::size_t n) { report(progress, "odometry", done, n); });
     st.ms["odometry"] = t.lap();
-    report(progress, "odometry", sequence.size(), sequence.size());
     odometry_.clear();
     append_frames(sequence, 0, odo, st);
 
     // 2. Motion prior from the tracks (skipping anomaly ego-motion frames).
     if (options_.learn_motion_prior && !prior_given_) {
+      report(progress, "motion prior", 0, 1);
       std::vector<bool> anomaly;
       for (const auto& f : frames_) anomaly.push_back(f.anomaly);
       std::vector<Pose> poses;
@@ -143,19 +159,18 @@ class ChangeDetector {
       }
       st.motion_prior = learner.stats();
       st.ms["motion_prior"] = t.lap();
+      report(progress, "motion prior", 1, 1);
     }
     st.motion_words = prior_ ? prior_->size() : 0;
 
     // 3. BoLCF vocabulary and index.
-    report(progress, "localization index", 0, sequence.size());
     BolcfBuildStats bstats;
     localizer_ = std::make_shared<BolcfLocalizer>(
-        BolcfLocalizer::build(sequence, options_.bolcf, vocabulary_, &bstats));
+        BolcfLocalizer::build(sequence, options_.bolcf, vocabulary_, &bstats, progress));
     vocabulary_ = localizer_->index().vocabulary_ptr();
     st.vocabulary_words = bstats.words;
     st.vocabulary_trained_on_map = bstats.trained_on_map;
     st.ms["bolcf"] = t.lap();
-    report(progress, "localization index", sequence.size(), sequence.size());
 
     // 4. SBoW features of keyframes.
     projection_ = sbow::RandomProjection(options_.bits, options_.projection_seed);
@@ -170,6 +185,7 @@ class ChangeDetector {
 
     st.frames = frames_.size();
     st.ms["total"] = total.lap();
+    no_map_on_throw.done = true;
     return st;
   }
 
@@ -192,7 +208,8 @@ class ChangeDetector {
                                                                            << image_size_.width << "x"
                                                                            << image_size_.height);
     VisualOdometry vo(camera_for(sequence, img0, &st.intrinsics_guessed), options_.egomotion);
-    const std::vector<OdometryFrame> odo = vo.run(sequence, first, n);
+    const std::vector<OdometryFrame> odo =
+        vo.run(sequence, first, n, [&](std::size_t done, std::size_t total) { report(progress, "odometry", done, total); });
     const int base = static_cast<int>(frames_.size());
     append_frames(sequence, first, odo, st);
     st.ms["odometry"] = t.lap();
@@ -676,18 +693,32 @@ class ChangeDetector {
     for (std::size_t i = first; i < first + n; ++i)
       if (frames_[i + offset].keyframe) todo.push_back(i);
     std::vector<sbow::ImageFeatures> out(todo.size());
-    // Keyframes are independent: extract them in parallel.
+    // Keyframes are independent: extract them in parallel. The first exception (of an image
+    // read or of progress) skips the remaining keyframes and is rethrown here.
+    std::mutex mutex;
+    std::exception_ptr error;
+    std::atomic<bool> failed{false};
+    std::size_t done = 0;
     cv::parallel_for_(cv::Range(0, static_cast<int>(todo.size())), [&](const cv::Range& r) {
-      for (int k = r.start; k < r.end; ++k) {
-        const std::size_t i = todo[k];
-        sbow::ImageFeatures f = extractor_->extract(sequence.load_image(i));
-        f.frame = static_cast<int>(i) + offset;
-        f.anomaly = frames_[i + offset].anomaly;
-        out[k] = std::move(f);
+      for (int k = r.start; k < r.end && !failed; ++k) {
+        try {
+          const std::size_t i = todo[k];
+          sbow::ImageFeatures f = extractor_->extract(sequence.load_image(i));
+          f.frame = static_cast<int>(i) + offset;
+          f.anomaly = frames_[i + offset].anomaly;
+          out[k] = std::move(f);
+          std::lock_guard<std::mutex> lock(mutex);
+          report(progress, "keyframe features", ++done, todo.size());
+        } catch (...) {
+          std::lock_guard<std::mutex> lock(mutex);
+          if (!error) error = std::current_exception();
+          failed = true;
+        }
       }
     });
+    if (error) std::rethrow_exception(error);
     for (auto& f : out) keyframe_features_[f.frame] = std::move(f);
-    report(progress, "keyframe features", todo.size(), todo.size());
+    if (todo.empty()) report(progress, "keyframe features", 0, 0);
   }
 
   // Before extending a loaded map, pull its keyframe features into memory (save writes all).

@@ -245,18 +245,21 @@ struct EvaluationReport {
 
 namespace eval_detail {
 
-// Runs fn(i) for i in [0, n) with cv::parallel_for_; the first exception is rethrown.
+// Runs fn(i) for i in [0, n) with cv::parallel_for_; after the first exception the remaining
+// indices are skipped and it is rethrown (so a throwing progress callback stops the work).
 template <class Fn>
 void parallel_for_each_index(std::size_t n, Fn&& fn) {
   std::mutex mutex;
   std::exception_ptr error;
+  std::atomic<bool> failed{false};
   cv::parallel_for_(cv::Range(0, static_cast<int>(n)), [&](const cv::Range& range) {
-    for (int i = range.start; i < range.end; ++i) {
+    for (int i = range.start; i < range.end && !failed; ++i) {
       try {
         fn(static_cast<std::size_t>(i));
       } catch (...) {
         std::lock_guard<std::mutex> lock(mutex);
         if (!error) error = std::current_exception();
+        failed = true;
       }
     }
   });
