@@ -80,7 +80,8 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
           },
           "None (the detector's scorer) or 'verified' / 'default' / 'paper' / 'paper_noprior' / 'random'");
 
-  py::class_<DetectionResult>(m, "DetectionResult", "Every query feature with its likelihood of change.")
+  py::class_<DetectionResult>(m, "DetectionResult", py::dynamic_attr(),
+                              "Every query feature with its likelihood of change.")
       .def_property_readonly("xy",
                              [](const DetectionResult& r) {
                                py::array_t<float> a({static_cast<py::ssize_t>(r.features.size()), py::ssize_t(2)});
@@ -156,7 +157,7 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def_readonly("anomaly", &MapFrame::anomaly)
       .def_readonly("curvature_deg", &MapFrame::curvature_deg);
 
-  py::class_<ChangeDetector>(m, "ChangeDetector",
+  py::class_<ChangeDetector>(m, "ChangeDetector", py::dynamic_attr(),
                              "The whole pipeline: build a view-sequence map, then localize and score query images.")
       .def(py::init<ChangeDetectorOptions>(), py::arg("options") = ChangeDetectorOptions{})
       .def_property_readonly("options", &ChangeDetector::options)
@@ -201,6 +202,16 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
           py::arg("path"))
       .def("has_map", &ChangeDetector::has_map)
       .def("__len__", &ChangeDetector::size)
+      .def_property_readonly(
+          "vocabulary_words",
+          [](const ChangeDetector& d) { return d.has_map() ? d.localizer().vocabulary().size() : std::size_t(0); },
+          "BoLCF vocabulary size (0 without a map)")
+      .def_property_readonly(
+          "motion_words", [](const ChangeDetector& d) { return d.motion_prior() ? d.motion_prior()->size() : std::size_t(0); },
+          "motion prior vocabulary size (0 without a prior)")
+      .def_property_readonly(
+          "image_size", [](const ChangeDetector& d) { return py::make_tuple(d.image_size().width, d.image_size().height); },
+          "(width, height) of the map's images; (0, 0) without a map")
       .def_property_readonly("frames", &ChangeDetector::frames)
       .def("keyframes", &ChangeDetector::keyframes)
       .def_property_readonly("motion_prior",
@@ -260,6 +271,6 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       },
       py::arg("detector"), py::arg("dataset"), py::arg("tasks") = "", py::arg("options") = EvaluationOptions{},
       py::arg("progress") = py::none(),
-      "The paper's protocol on a dataset with tasks.json; returns the `changedet evaluate` JSON as a dict; "
-      "progress(stage, done, total) after every task.");
+      "The paper's protocol on a dataset with tasks.json; returns the `changedet evaluate` JSON as a dict "
+      "(changedet.evaluate wraps it in an EvaluationReport). progress(stage, done, total) after every task.");
 }
