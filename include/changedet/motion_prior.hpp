@@ -12,6 +12,7 @@
 
 #include <array>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -177,11 +178,15 @@ class MotionVocabulary : public MotionAnomalyTest {
 /// seeded random order). With fewer features than N, the database is all of them (every
 /// round would be the same, so one is run and its passes count for all rounds) and the
 /// words kept shrink in proportion, ceil(words * M / N); features that never passed are
-/// never words. `passes` (optional) gets every feature's pass count.
+/// never words. `passes` (optional) gets every feature's pass count. progress(rounds done,
+/// rounds), when given, is called after every round (from the worker threads, the calling
+/// thread among them, one call at a time); an exception it throws stops the clustering and is
+/// rethrown.
 std::vector<std::size_t> cluster_motion_features(const std::vector<MotionFeature>& features,
                                                  const MotionPriorOptions& options,
                                                  MotionPriorStats* stats = nullptr,
-                                                 std::vector<int>* passes = nullptr);
+                                                 std::vector<int>* passes = nullptr,
+                                                 const std::function<void(std::size_t, std::size_t)>& progress = {});
 
 /// Collects motion features from tracks, then learns the vocabulary.
 class MotionPriorLearner {
@@ -208,8 +213,8 @@ class MotionPriorLearner {
   /// when no feature was collected). With options.tm == 0 a seeded sample of the features
   /// (calibration_features, at most a fifth) is held out of the clustering and sets Tm;
   /// with fewer than 50 features there is nothing to hold out and Tm falls back to 10
-  /// (stats().tm_calibrated = false).
-  MotionVocabulary learn();
+  /// (stats().tm_calibrated = false). progress: as for cluster_motion_features.
+  MotionVocabulary learn(const std::function<void(std::size_t, std::size_t)>& progress = {});
   const MotionPriorStats& stats() const { return stats_; }
   void clear();
 

@@ -5,6 +5,7 @@
 
 #include "changedet/core.hpp"
 #include "changedet/motion_prior.hpp"
+#include "progress.hpp"
 #include "registry.hpp"
 
 namespace py = pybind11;
@@ -216,7 +217,16 @@ CHANGEDET_PYTHON_BINDINGS(10, motion_prior) {
           py::arg("features"), py::arg("image_width"))
       .def_property_readonly("features", [](const MotionPriorLearner& l) { return motions_to_numpy(l.features()); })
       .def_property_readonly("image_width", &MotionPriorLearner::image_width)
-      .def("learn", &MotionPriorLearner::learn, py::call_guard<py::gil_scoped_release>())
+      .def(
+          "learn",
+          [](MotionPriorLearner& l, py::object progress) {
+            const auto cb = python::progress_callback<std::size_t, std::size_t>(progress);
+            py::gil_scoped_release release;
+            return l.learn(cb);
+          },
+          py::arg("progress") = py::none(),
+          "Clusters the features into the vocabulary; progress(round, rounds) after every round, "
+          "Ctrl-C stops it there (KeyboardInterrupt).")
       .def_property_readonly("stats", &MotionPriorLearner::stats)
       .def("clear", &MotionPriorLearner::clear)
       .def(

@@ -320,7 +320,6 @@ Vocabulary Vocabulary::train(const cv::Mat& descriptors, const VocabularyOptions
   }
   cv::vconcat(rows, im.centroids);
   im.finish();
-  if (progress) progress(static_cast<std::size_t>(v.size()), static_cast<std::size_t>(v.size()));
   if (stats) {
     stats->descriptors = static_cast<std::size_t>(data.rows);
     stats->words = v.size();
@@ -333,6 +332,7 @@ Vocabulary Vocabulary::train(const cv::Mat& descriptors, const VocabularyOptions
     stats->mean_quantization_error = err / data.rows;
     stats->ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   }
+  if (progress) progress(static_cast<std::size_t>(v.size()), static_cast<std::size_t>(v.size()));
   return v;
 }
 

@@ -7,7 +7,9 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <exception>
 #include <limits>
+#include <mutex>
 #include <numeric>
 #include <thread>
 #include <unordered_map>
@@ -160,7 +162,8 @@ void MotionPriorOptions::check() const {
 
 std::vector<std::size_t> cluster_motion_features(const std::vector<MotionFeature>& features,
                                                  const MotionPriorOptions& options, MotionPriorStats* stats,
-                                                 std::vector<int>* passes_out) {
+                                                 std::vector<int>* passes_out,
+                                                 const std::function<void(std::size_t, std::size_t)>& progress) {
   options.check();
   const auto t0 = Clock::now();
   const std::size_t m = features.size();
@@ -176,7 +179,11 @@ std::vector<std::size_t> cluster_motion_features(const std::vector<MotionFeature
 
   std::vector<std::vector<std::uint32_t>> passed(static_cast<std::size_t>(rounds_run));
   std::atomic<int> next{0};
-  auto worker = [&]() {
+  // The first exception (of progress) stops every worker; it is rethrown after the join.
+  std::mutex progress_mutex;
+  std::exception_ptr error;
+  std::size_t rounds_done = 0;
+  auto rounds = [&]() {
     std::vector<float> data(4 * n);
     std::vector<int> nn(n);
     for (int r = next++; r < rounds_run; r = next++) {
@@ -204,16 +211,28 @@ std::vector<std::size_t> cluster_motion_features(const std::vector<MotionFeature
         if (j >= 0 && nn[static_cast<std::size_t>(j)] == static_cast<int>(i))
           out.push_back(static_cast<std::uint32_t>(db[i]));
       }
+      if (progress) {
+        std::lock_guard<std::mutex> lock(progress_mutex);
+        progress(++rounds_done, static_cast<std::size_t>(rounds_run));
+      }
+    }
+  };
+  auto worker = [&]() {
+    try {
+      rounds();
+    } catch (...) {
+      std::lock_guard<std::mutex> lock(progress_mutex);
+      if (!error) error = std::current_exception();
+      next = rounds_run;  // the other workers take no new round
     }
   };
   const int nt = thread_count(options.threads, rounds_run);
-  if (nt == 1) {
-    worker();
-  } else {
-    std::vector<std::thread> pool;
-    for (int t = 0; t < nt; ++t) pool.emplace_back(worker);
-    for (auto& th : pool) th.join();
-  }
+  // The calling thread is one of the nt workers (so that progress runs on it too).
+  std::vector<std::thread> pool;
+  for (int t = 1; t < nt; ++t) pool.emplace_back(worker);
+  worker();
+  for (auto& th : pool) th.join();
+  if (error) std::rethrow_exception(error);
 
   std::vector<int> passes(m, 0);
   std::size_t total = 0;
@@ -536,7 +555,7 @@ void MotionPriorLearner::add_features(const std::vector<MotionFeature>& features
   stats_.collect_ms += ms_since(t0);
 }
 
-MotionVocabulary MotionPriorLearner::learn() {
+MotionVocabulary MotionPriorLearner::learn(const std::function<void(std::size_t, std::size_t)>& progress) {
   CHANGEDET_RUNTIME(features_.size() >= 2, "MotionPriorLearner.learn: " << features_.size()
                                                << " motion features collected; at least 2 are needed "
                                                   "(tracks shorter than the unit-length ego-motion give none)");
@@ -544,7 +563,7 @@ MotionVocabulary MotionPriorLearner::learn() {
   constexpr std::size_t kMinForCalibration = 50;
   const bool calibrate = options_.tm <= 0 && features_.size() >= kMinForCalibration;
   if (!calibrate) {
-    const std::vector<std::size_t> idx = cluster_motion_features(features_, options_, &stats_);
+    const std::vector<std::size_t> idx = cluster_motion_features(features_, options_, &stats_, nullptr, progress);
     std::vector<MotionFeature> words;
     words.reserve(idx.size());
     for (std::size_t i : idx) words.push_back(features_[i]);
@@ -564,7 +583,7 @@ MotionVocabulary MotionPriorLearner::learn() {
   pool.reserve(features_.size() - held);
   held_out.reserve(held);
   for (std::size_t i = 0; i < features_.size(); ++i) (is_held[i] ? held_out : pool).push_back(features_[i]);
-  const std::vector<std::size_t> idx = cluster_motion_features(pool, options_, &stats_);
+  const std::vector<std::size_t> idx = cluster_motion_features(pool, options_, &stats_, nullptr, progress);
   std::vector<MotionFeature> words;
   words.reserve(idx.size());
   for (std::size_t i : idx) words.push_back(pool[i]);

@@ -43,6 +43,8 @@ def test_build_map_reports_every_frame_of_each_stage(small_map):
                                "keyframe features"]
     assert [d for d, _ in per_stage["odometry"]] == list(range(0, 61))
     assert [d for d, _ in per_stage["localization index"]] == list(range(1, 61))
+    rounds = per_stage["motion prior"]
+    assert [d for d, _ in rounds] == list(range(1, rounds[-1][1] + 1))
     words = [d for d, _ in per_stage["vocabulary"]]
     assert words == sorted(words) and words[-1] == det.vocabulary_words
     assert sorted(d for d, _ in per_stage["keyframe features"]) == list(range(1, stats.keyframes + 1))
@@ -106,7 +108,8 @@ def test_ctrl_c_stops_build_map_within_a_second_and_leaves_no_file(small_map, tm
     assert det.has_map() and len(det) == 60
 
 
-@pytest.mark.parametrize("stage", ["vocabulary features", "vocabulary", "localization index", "keyframe features"])
+@pytest.mark.parametrize("stage", ["motion prior", "vocabulary features", "vocabulary", "localization index",
+                                   "keyframe features"])
 def test_ctrl_c_in_the_parallel_stages(small_map, tmp_path, stage):
     """The parallel stages report from worker threads too; the main thread's reports see the
     signal and the first exception stops the workers."""
@@ -119,7 +122,7 @@ def test_ctrl_c_in_the_parallel_stages(small_map, tmp_path, stage):
     seen = {"n": 0, "t": None}
 
     def progress(s, done, total):
-        if s == stage and seen["t"] is None and done >= 3:
+        if s == stage and seen["t"] is None and (done >= 3 or done == total):
             seen["t"] = time.monotonic()
             _thread.interrupt_main()
         if seen["t"] is not None:

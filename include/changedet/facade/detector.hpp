@@ -99,8 +99,8 @@ class ChangeDetector {
   /// keyframes), the motion prior (unless given with set_motion_prior or disabled),
   /// the BoLCF vocabulary (unless given with set_vocabulary: then it is trained on the
   /// map's own frames, and the stats say so) and index, and SBoW features of keyframes.
-  /// progress(stage, done, total) is called after every frame of "odometry", around "motion
-  /// prior", after every frame of "vocabulary features" and node split of "vocabulary" (when
+  /// progress(stage, done, total) is called after every frame of "odometry", every round of
+  /// "motion prior", after every frame of "vocabulary features" and node split of "vocabulary" (when
   /// the vocabulary is trained on the map), after every frame of "localization index" and
   /// "keyframe features" (all but odometry from worker threads, one call at a time); an
   /// exception it throws stops the build (the detector is then left with no map) and is
@@ -144,7 +144,6 @@ class ChangeDetector {
 
     // 2. Motion prior from the tracks (skipping anomaly ego-motion frames).
     if (options_.learn_motion_prior && !prior_given_) {
-      report(progress, "motion prior", 0, 1);
       std::vector<bool> anomaly;
       for (const auto& f : frames_) anomaly.push_back(f.anomaly);
       std::vector<Pose> poses;
@@ -153,13 +152,13 @@ class ChangeDetector {
       MotionPriorLearner learner(options_.motion_prior);
       learner.add_tracks(vo.tracker().tracks(), anomaly, image_size_.width, poses);
       if (!learner.features().empty()) {
-        prior_ = std::make_shared<MotionVocabulary>(learner.learn());
+        prior_ = std::make_shared<MotionVocabulary>(
+            learner.learn([&](std::size_t done, std::size_t n) { report(progress, "motion prior", done, n); }));
       } else {
         prior_.reset();
       }
       st.motion_prior = learner.stats();
       st.ms["motion_prior"] = t.lap();
-      report(progress, "motion prior", 1, 1);
     }
     st.motion_words = prior_ ? prior_->size() : 0;
 
