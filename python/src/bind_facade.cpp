@@ -254,7 +254,7 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
                      "also compare these scorers (key scorers): verified, default, paper, paper_noprior, random, "
                      "flow_difference, median_background")
       .def_readwrite("map_sequence", &EvaluationOptions::map_sequence,
-                     "folder of the map's frame images for those two sweeps ('' = the dataset folder)");
+                     "folder of the map's frame images for those two sweeps and the image baselines ('' = the dataset folder)");
 
   m.def(
       "evaluate",

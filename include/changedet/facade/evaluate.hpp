@@ -59,7 +59,8 @@ struct EvaluationOptions {
   /// exclusion) instead of the map's keyframe. Frames that are not keyframes of the map get
   /// their SBoW features extracted from the map's images on demand (once, only those used).
   std::vector<int> sweep_keyframe_step;
-  /// Where the map's frame images are for these two sweeps (anything Sequence::Open reads,
+  /// Where the map's frame images are for these two sweeps and the image baselines of
+  /// `scorers` (anything Sequence::Open reads,
   /// holding the map's frames in order); "" = the dataset folder.
   std::string map_sequence;
   eval::RankOptions rank;
