@@ -285,7 +285,7 @@ struct VerifiedScorerOptions {
   int support_neighbours = 16;     ///< at most this many of them (the nearest)
   double support_weight = 0.7;     ///< value = (1 - w) * own + w * mean of the neighbours'
   double paper_weight = 0.25;      ///< score = pooled cost + this * pooled paper L
-  bool support_fill = true;        ///< missing neighbours count as the query's median (else: mean of those found)
+  bool support_fill = true;        ///< missing neighbours count as the query's median (else: mean of those found); never for a static camera
   bool probes = true;              ///< detect: add_probe_points before scoring
   int max_probes = 4000;           ///< at most this many probe points per query
   double probe_spacing = 0.01;     ///< one point per cell of this * width and octave (query features first)

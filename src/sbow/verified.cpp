@@ -539,9 +539,10 @@ std::vector<FeatureScore> score_with_geometry(const ImageFeatures& query, Geomet
           sl += paper[t];
           ++k;
         }
-        if (options.support_fill) {
-          // Missing neighbours count as the query's median: an isolated feature is trusted
-          // less than a cluster.
+        // Missing neighbours count as the query's median: an isolated feature is trusted
+        // less than a cluster. Not for a static camera, whose features repeat at their own
+        // place: there an isolated unexplained feature is evidence, not detector noise.
+        if (options.support_fill && !static_camera) {
           const int missing = options.support_neighbours - k;
           sc += missing * static_cast<double>(med);
           sl += missing * static_cast<double>(paper_med);
