@@ -15,7 +15,7 @@ of its map) and "query_frame" = the frame index.
 --source gardenspoint writes OUT_DIR itself from gardenspoint-mini: the map is the 10 night
 images ref/0..9.jpg (images/000000.jpg ..., copied as they are), the queries are the 10 day
 images query/0..9.jpg with objects pasted in (query/000000.png ..., at their own size 960x540,
-or with --query-size map resized to the map's 640x360 first, which `changedet evaluate` needs),
+or with --query-size map resized to the map's 640x360 first; evaluate takes either),
 "exclusion": 0 and "query_frame" = the index of the night pair.
 
 Objects are crops of the photos OpenCV ships in Debian's opencv-doc
