@@ -297,9 +297,7 @@ class ChangeDetector {
     } else {
       r.features = score_features(query, refs, r.scorer, options.use_motion_prior, &r.score_stats, &r.verified_stats);
     }
-    // Without references nothing says where a change is: no regions.
-    if (!refs.empty()) r.regions = regions_for(r.features, r.scorer);
-    if (r.scorer == Scorer::Verified) lift_region_peaks(r.features, r.regions);
+    r.regions = rank_regions(r.features, r.scorer, !refs.empty());
     to_query_pixels(image.size(), r.features, r.regions);
     r.ms["score"] = t.lap();
     r.ms["total"] = r.ms["localize"] + r.ms["extract"] + r.ms["score"];
@@ -347,30 +345,33 @@ class ChangeDetector {
     return {};
   }
 
-  /// Change regions of scored features (positions as in `scores`). The verified scorer's
-  /// scores are already calibrated per query; any other scorer's are first standardized
-  /// by the query's own median and MAD, so one grouping threshold serves all.
-  std::vector<sbow::ChangeRegion> regions_for(const std::vector<sbow::FeatureScore>& scores, Scorer scorer,
-                                              cv::Size image_size = {}) const {
-    const cv::Size size = image_size.empty() ? image_size_ : image_size;
-    if (scorer == Scorer::Verified) return sbow::group_regions(scores, size, options_.regions);
-    sbow::RegionOptions o = options_.regions;
-    o.min_score = o.min_z;
-    return sbow::group_regions(standardized(scores), size, o);
-  }
-
-  /// The verified scorer's ranking: a region's best feature carries the region's score plus
+  /// Change regions of scored features (positions as in `scores`, in an image of the map's
+  /// size), best first; none without references (nothing says where a change is). The
+  /// verified scorer's scores are grouped as they are, any other scorer's after
+  /// standardizing them by the query's own median and MAD, so one threshold serves all. For
+  /// the verified scorer each region's best feature then carries the region's score plus
   /// kRegionPeakBonus, so the most likely changes listed first are distinct regions, each
-  /// named once, before any second feature of a region (DetectionResult::features keep
-  /// their order; only likelihoods change).
+  /// named once, before any second feature of a region (features keep their order; only
+  /// likelihoods change).
   static constexpr float kRegionPeakBonus = 1000.0f;
-  static void lift_region_peaks(std::vector<sbow::FeatureScore>& scores, const std::vector<sbow::ChangeRegion>& regions) {
-    for (const auto& g : regions) {
-      int peak = g.members.front();
-      for (int i : g.members)
-        if (scores[i].likelihood > scores[peak].likelihood) peak = i;
-      scores[peak].likelihood = g.score + kRegionPeakBonus;
+  std::vector<sbow::ChangeRegion> rank_regions(std::vector<sbow::FeatureScore>& scores, Scorer scorer,
+                                               bool has_references) const {
+    if (!has_references) return {};
+    std::vector<sbow::ChangeRegion> regions;
+    if (scorer == Scorer::Verified) {
+      regions = sbow::group_regions(scores, image_size_, options_.regions);
+      for (const auto& g : regions) {
+        int peak = g.members.front();
+        for (int i : g.members)
+          if (scores[i].likelihood > scores[peak].likelihood) peak = i;
+        scores[peak].likelihood = g.score + kRegionPeakBonus;
+      }
+    } else {
+      sbow::RegionOptions o = options_.regions;
+      o.min_score = o.min_z;
+      regions = sbow::group_regions(standardized(scores), image_size_, o);
     }
+    return regions;
   }
 
   /// Scores standardized by their own median and 1.4826 * MAD (at least 1e-6).

@@ -493,9 +493,7 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
           sc[i].likelihood = v[i];
         }
       }
-      std::vector<sbow::ChangeRegion> regions;
-      if (!ref_features.empty()) regions = detector.regions_for(sc, grouping);
-      if (grouping == Scorer::Verified) ChangeDetector::lift_region_peaks(sc, regions);
+      std::vector<sbow::ChangeRegion> regions = detector.rank_regions(sc, grouping, !ref_features.empty());
       detector.to_query_pixels(img.size(), sc, regions);
       run.features[ti] = eval_detail::to_scored(sc);
       run.regions[ti] = eval_detail::to_scored(regions);
