@@ -1,13 +1,18 @@
 #!/usr/bin/env bash
 # CI fuzz stage (issue #9, docs/reliability_fuzzing.md): builds the libFuzzer targets of
 # tests/fuzz with Debian's clang (-fsanitize=fuzzer,address,undefined), makes the seed
-# corpus, runs every target for FUZZ_SECONDS and fails on any finding (crash, sanitizer
-# report, undocumented exception, broken invariant, timeout, out of memory, leak).
+# corpus, runs every target for a fixed number of runs from a fixed seed over the corpus
+# (so a red CI run replays exactly: same seeds, same runs, same findings) and fails on any
+# finding (crash, sanitizer report, undocumented exception, broken invariant, timeout, out
+# of memory, leak).
 # Finding files are kept in $BUILD/findings/, logs in $BUILD/fuzz_logs/, the summary in
 # $BUILD/fuzz_summary.txt.
 #
-# Environment: FUZZ_SECONDS (default 60 per target), FUZZ_TARGETS (space-separated subset),
-# FUZZ_BUILD_DIR (default build-fuzz), FUZZ_TMPDIR (default /dev/shm when writable).
+# Environment: FUZZ_SEED (default 1), FUZZ_RUNS_SCALE (multiplies every target's run count,
+# default 1), FUZZ_SECONDS (a long random campaign instead: that many seconds per target, a
+# random seed unless FUZZ_SEED is given; for landing a reader change, not the gate),
+# FUZZ_TARGETS (space-separated subset), FUZZ_BUILD_DIR (default build-fuzz), FUZZ_TMPDIR
+# (default /dev/shm when writable).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -15,7 +20,22 @@ cd "$(dirname "$0")/.."
 CHANGEDET_WITH_CLANG=1 bash scripts/install-deps.sh
 
 BUILD=${FUZZ_BUILD_DIR:-build-fuzz}
-FUZZ_SECONDS=${FUZZ_SECONDS:-60}
+FUZZ_SECONDS=${FUZZ_SECONDS:-}
+FUZZ_SEED=${FUZZ_SEED:-$([ -n "$FUZZ_SECONDS" ] && echo 0 || echo 1)}
+FUZZ_RUNS_SCALE=${FUZZ_RUNS_SCALE:-1}
+# Runs per target: about 40 s each on a CI machine (2 cores), measured from 60-s campaigns.
+runs_of() {
+  case "$1" in
+    map_file) echo 100000 ;;
+    map_sections) echo 30000 ;;
+    map_load) echo 4000 ;;
+    json) echo 800000 ;;
+    tasks) echo 500000 ;;
+    sequence) echo 20000 ;;
+    options) echo 350000 ;;
+    *) echo 10000 ;;
+  esac
+}
 read -r -a targets <<< "${FUZZ_TARGETS:-map_file map_sections map_load json tasks sequence options}"
 
 mkdir -p "$BUILD"
@@ -65,7 +85,12 @@ for t in "${targets[@]}"; do
   for d in "$BUILD/fuzz_seeds/$t" "tests/fuzz/corpus/$t" "tests/fuzz/regressions/$t"; do
     [ -d "$d" ] && dirs+=("$d")
   done
-  args=(-max_total_time="$FUZZ_SECONDS" -timeout=10 -rss_limit_mb=2048 -print_final_stats=1
+  if [ -n "$FUZZ_SECONDS" ]; then
+    budget=(-max_total_time="$FUZZ_SECONDS")
+  else
+    budget=(-runs=$(( $(runs_of "$t") * FUZZ_RUNS_SCALE )))
+  fi
+  args=("${budget[@]}" -seed="$FUZZ_SEED" -timeout=10 -rss_limit_mb=2048 -print_final_stats=1
         -artifact_prefix="$BUILD/findings/$t-")
   dict=$(dict_of "$t")
   [ -f "$dict" ] && args+=(-dict="$dict")
@@ -80,7 +105,7 @@ for t in "${targets[@]}"; do
   cov=$(echo "$status" | sed -n 's/.* cov: \([0-9]*\).*/\1/p')
   corp=$(echo "$status" | sed -n 's/.* corp: \([0-9]*\).*/\1/p')
   findings=$(find "$BUILD/findings" -maxdepth 1 -name "$t-*" -type f | wc -l)
-  line="fuzz $t: runs ${runs:-?} in ${secs:-?} s, coverage ${cov:-?} edges, corpus ${corp:-?} inputs, findings $findings"
+  line="fuzz $t: runs ${runs:-?} in ${secs:-?} s, coverage ${cov:-?} edges, corpus ${corp:-?} inputs, findings $findings, seed $FUZZ_SEED"
   if [ "$rc" -ne 0 ] || [ "$findings" -ne 0 ] || [ -z "$runs" ]; then
     failed=1
     line="$line (exit $rc; log $log)"
@@ -108,4 +133,8 @@ if [ "$failed" -ne 0 ]; then
   echo "ci-fuzz: FAILED: findings are in $BUILD/findings/ (replay one: $BUILD/tests/fuzz/fuzz_<target> FILE)" >&2
   exit 1
 fi
-echo "ci-fuzz: ${#targets[@]} targets, ${FUZZ_SECONDS} s each, no finding"
+if [ -n "$FUZZ_SECONDS" ]; then
+  echo "ci-fuzz: ${#targets[@]} targets, ${FUZZ_SECONDS} s each (seed $FUZZ_SEED), no finding"
+else
+  echo "ci-fuzz: ${#targets[@]} targets, fixed runs from seed $FUZZ_SEED, no finding"
+fi

@@ -200,6 +200,14 @@ ImageFeatures KeyframeStore::load(int frame) const {
     k.response = r.get_f32();
     CHANGEDET_IO_CHECK(std::isfinite(k.x) && std::isfinite(k.y) && std::isfinite(k.scale) && k.scale > 0,
                        r.context() << ": keypoint with non-finite or non-positive values");
+    // An extractor's keypoints lie in its image; far outside it a map is damaged (and
+    // positions near 1e30 would overflow the grid arithmetic of the scorers).
+    // (A map written without image sizes is bounded by the largest image a map may hold.)
+    const float w = static_cast<float>(f.image_width > 0 ? f.image_width : kMaxImageSide);
+    const float h = static_cast<float>(f.image_height > 0 ? f.image_height : kMaxImageSide);
+    CHANGEDET_IO_CHECK(k.x >= -w && k.x <= 2 * w && k.y >= -h && k.y <= 2 * h && k.scale <= 4 * std::max(w, h),
+                       r.context() << ": keypoint (" << k.x << ", " << k.y << ", scale " << k.scale
+                                   << ") outside its " << f.image_width << "x" << f.image_height << " image");
   }
   f.codes = BinaryCodes(bits, n);
   for (std::size_t i = 0; i < n; ++i) {

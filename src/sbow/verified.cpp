@@ -76,8 +76,9 @@ class PointGrid {
     }
     ox_ = x0, oy_ = y0;
     // Bounded cell count: positions are finite (checked by the caller) but may be far apart.
-    cols_ = std::clamp(static_cast<int>((x1 - x0) / cell_) + 1, 1, 512);
-    rows_ = std::clamp(static_cast<int>((y1 - y0) / cell_) + 1, 1, 512);
+    cols_ = clamped_cell((x1 - x0) / cell_ + 1, 512);
+    rows_ = clamped_cell((y1 - y0) / cell_ + 1, 512);
+    cols_ = std::max(cols_, 1), rows_ = std::max(rows_, 1);
     cell_ = std::max({cell_, (x1 - x0) / cols_ + 1e-3f, (y1 - y0) / rows_ + 1e-3f});
     start_.assign(static_cast<std::size_t>(cols_) * rows_ + 1, 0);
     std::vector<int> cell_of(points.size());
@@ -95,10 +96,10 @@ class PointGrid {
   template <class Fn>
   void within(cv::Point2f p, float radius, Fn&& fn) const {
     if (points_.empty()) return;
-    const int cx0 = std::max(0, static_cast<int>(std::floor((p.x - radius - ox_) / cell_)));
-    const int cx1 = std::min(cols_ - 1, static_cast<int>(std::floor((p.x + radius - ox_) / cell_)));
-    const int cy0 = std::max(0, static_cast<int>(std::floor((p.y - radius - oy_) / cell_)));
-    const int cy1 = std::min(rows_ - 1, static_cast<int>(std::floor((p.y + radius - oy_) / cell_)));
+    const int cx0 = clamped_cell((p.x - radius - ox_) / cell_, cols_ - 1);
+    const int cx1 = clamped_cell((p.x + radius - ox_) / cell_, cols_ - 1);
+    const int cy0 = clamped_cell((p.y - radius - oy_) / cell_, rows_ - 1);
+    const int cy1 = clamped_cell((p.y + radius - oy_) / cell_, rows_ - 1);
     const float r2 = radius * radius;
     for (int cy = cy0; cy <= cy1; ++cy)
       for (int cx = cx0; cx <= cx1; ++cx) {
@@ -116,8 +117,8 @@ class PointGrid {
     out.clear();
     if (points_.empty() || k <= 0) return;
     // Rings of cells around p's cell until k are found and the ring lies beyond the k-th.
-    const int pcx = std::clamp(static_cast<int>(std::floor((p.x - ox_) / cell_)), 0, cols_ - 1);
-    const int pcy = std::clamp(static_cast<int>(std::floor((p.y - oy_) / cell_)), 0, rows_ - 1);
+    const int pcx = clamped_cell((p.x - ox_) / cell_, cols_ - 1);
+    const int pcy = clamped_cell((p.y - oy_) / cell_, rows_ - 1);
     const int max_ring = std::max(cols_, rows_);
     for (int ring = 0; ring <= max_ring; ++ring) {
       for (int cy = pcy - ring; cy <= pcy + ring; ++cy) {
@@ -147,9 +148,15 @@ class PointGrid {
   }
 
  private:
+  // floor(v) clamped to [0, hi] before the cast: positions are finite but may be ~1e30
+  // (a map's stored keypoints), where a float-to-int cast is undefined.
+  static int clamped_cell(double v, int hi) {
+    if (!(v > 0)) return 0;  // also NaN (inf / inf)
+    return static_cast<int>(std::min(std::floor(v), static_cast<double>(hi)));
+  }
   int cell_index(cv::Point2f p) const {
-    const int cx = std::clamp(static_cast<int>((p.x - ox_) / cell_), 0, cols_ - 1);
-    const int cy = std::clamp(static_cast<int>((p.y - oy_) / cell_), 0, rows_ - 1);
+    const int cx = clamped_cell((p.x - ox_) / cell_, cols_ - 1);
+    const int cy = clamped_cell((p.y - oy_) / cell_, rows_ - 1);
     return cy * cols_ + cx;
   }
   const std::vector<cv::Point2f>& points_;

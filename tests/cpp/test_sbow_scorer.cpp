@@ -270,3 +270,32 @@ TEST_CASE("render_overlay draws the heatmap and GT boxes, write_overlay_png writ
   REQUIRE_THROWS_WITH(render_overlay(img, s, {}, bad), Catch::Contains("alpha"));
   REQUIRE_THROWS_AS(write_overlay_png(dir + "/no/such/dir/o.png", img, s), IoError);
 }
+
+TEST_CASE("keyframe store refuses keypoints far outside their image", "[sbow][fuzz]") {
+  // fuzz_map_load (CI): a stored keypoint at x = 3.4e26 loaded (it is finite) and reached
+  // the scorers' grid arithmetic. An extractor's keypoints lie in its image.
+  const RandomProjection proj(64, 5);
+  const std::string dir = test::temp_dir("sbow_store_far");
+  for (const auto& [x, y, scale, label] :
+       {std::tuple<float, float, float, const char*>{3.40709e26f, 10.f, 2.f, "x = 3.4e26"},
+        {10.f, -1000.f, 2.f, "y = -1000 in a 480-row image"},
+        {10.f, 10.f, 1e7f, "scale 1e7"}}) {
+    INFO(label);
+    std::vector<ImageFeatures> kfs = {random_features(20, 64, 0, 1)};
+    kfs[0].keypoints[7].x = x, kfs[0].keypoints[7].y = y, kfs[0].keypoints[7].scale = scale;
+    MapFileWriter w;
+    save_keyframes(w, proj, kfs);
+    const std::string path = dir + "/far.map";
+    w.write(path);
+    MapFileReader r(path);
+    KeyframeStore store(r);
+    REQUIRE_THROWS_WITH(store.load(0), Catch::Contains("outside its 640x480 image"));
+  }
+  std::vector<ImageFeatures> edge = {random_features(20, 64, 0, 1)};
+  edge[0].keypoints[0].x = 639.9f, edge[0].keypoints[1].y = 0.f;
+  MapFileWriter w;
+  save_keyframes(w, proj, edge);
+  w.write(dir + "/edge.map");
+  MapFileReader r(dir + "/edge.map");
+  REQUIRE(KeyframeStore(r).load(0).size() == 20);
+}

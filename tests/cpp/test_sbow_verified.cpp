@@ -209,3 +209,24 @@ TEST_CASE("render_overlay draws the change regions", "[sbow][regions]") {
   none.regions = 0;
   REQUIRE(cv::norm(plain, render_overlay(img, s, {}, none, {g}), cv::NORM_L1) == 0);
 }
+
+TEST_CASE("score_verified and group_regions: finite keypoints far outside the image do no harm", "[sbow][verified][fuzz]") {
+  // Found by fuzz_map_load in CI: a map's keypoint at x = 3.4e26 (finite, so it loaded) made
+  // the scorer's point grid cast 3.4e26 to int (undefined behaviour). Maps now refuse
+  // keypoints outside their image; the grid clamps before it casts, whatever it is given.
+  const Pair& p = pair();
+  ImageFeatures far_ref = p.reference;
+  far_ref.keypoints[0].x = 3.40709e26f;
+  far_ref.keypoints[1].y = -2e30f;
+  far_ref.keypoints[2].x = 3e38f, far_ref.keypoints[2].y = -3e38f;
+  ImageFeatures far_query = p.query;
+  far_query.keypoints[0].x = -3e38f;
+  far_query.keypoints[1].x = 3e38f, far_query.keypoints[1].y = 3e38f;
+  const auto s = score_verified(far_query, {&far_ref, &p.reference}, nullptr);
+  REQUIRE(s.size() == far_query.size());
+  for (const auto& f : s) REQUIRE(std::isfinite(f.likelihood));
+  std::vector<FeatureScore> spread = s;
+  spread[2].x = 1e30f, spread[3].y = -1e30f;
+  const auto regions = group_regions(spread, cv::Size(640, 480));
+  for (const auto& r : regions) REQUIRE(std::isfinite(r.score));
+}
