@@ -1,20 +1,20 @@
 # C++ unit tests are declared by each component's CMakeLists (changedet_add_test); the
 # facade (header-only) is tested here, on a small simulated loop.
 changedet_add_test(facade SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/cpp/test_facade.cpp
-                   MODULES core egomotion motion_prior bolcf sbow evaluation sim image_difference)
+                   MODULES core egomotion motion_prior bolcf sbow evaluation sim image_difference localization)
 
 # The default scorer's quality on a small simulated pair (issue #14), and detect's regions
 # and other-size queries on the same map.
 changedet_add_test(quality SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/cpp/test_quality.cpp
-                   MODULES core egomotion motion_prior bolcf sbow evaluation sim image_difference)
+                   MODULES core egomotion motion_prior bolcf sbow evaluation sim image_difference localization)
 
 # Bad input at every entry point, and concurrent queries on one loaded map (issue #9,
 # docs/reliability.md); the concurrency test is what scripts/ci-tsan.sh runs under TSan.
 changedet_add_test(bad_input SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/cpp/test_bad_input.cpp
-                   MODULES core egomotion motion_prior bolcf sbow evaluation sim image_difference)
+                   MODULES core egomotion motion_prior bolcf sbow evaluation sim image_difference localization)
 changedet_add_test(crash_safe_save SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/cpp/test_crash_safe_save.cpp MODULES core)
 changedet_add_test(concurrency SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/cpp/test_concurrency.cpp
-                   MODULES core egomotion motion_prior bolcf sbow evaluation sim image_difference)
+                   MODULES core egomotion motion_prior bolcf sbow evaluation sim image_difference localization)
 
 # Python tests through ctest with the same interpreter the module was built for.
 if(CHANGEDET_BUILD_PYTHON)

@@ -1,6 +1,8 @@
 // changedet detect --map MAP --image IMG [--json FILE] [--overlay PNG] [--top R]
+// changedet detect --map MAP --stream SEQ --json-lines FILE   (the online detector)
 #include <filesystem>
 #include <iostream>
+#include <sstream>
 
 #include <opencv2/imgcodecs.hpp>
 
@@ -10,54 +12,8 @@
 namespace changedet::cli {
 namespace {
 
-int run(const Args& a) {
-  ChangeDetector det = ChangeDetector::load(a.get("map"));
-  if (a.has("top")) {
-    const int r = a.get_int("top");
-    if (r < 1) throw UsageError("--top must be >= 1, got " + std::to_string(r));
-    det.mutable_options().localization.top_r = r;
-  }
-  DetectOptions opt;
-  opt.use_motion_prior = !a.flag("no-prior");
-  if (a.has("scorer")) {
-    try {
-      opt.scorer = parse_scorer(a.get("scorer"));
-    } catch (const std::invalid_argument& e) {
-      throw UsageError(std::string("--scorer: ") + e.what());
-    }
-  }
-  // --no-prior keeps its meaning with the default scorer: the paper's L without the prior.
-  if (a.flag("no-prior") && !opt.scorer) opt.scorer = Scorer::PaperNoPrior;
-  std::string img_path = a.get("image");
-  std::vector<Box> gt_boxes;
-  if (a.has("tasks")) {
-    // One task of a tasks.json: its query, its exclusion, its ground-truth boxes.
-    if (!a.has("task")) throw UsageError("--tasks needs --task N");
-    if (a.has("image")) throw UsageError("give either --image or --tasks/--task");
-    const eval::TaskSet ts = eval::TaskSet::Read(a.get("tasks"));
-    const int k = a.get_int("task");
-    if (k < 0 || k >= static_cast<int>(ts.tasks.size()))
-      throw UsageError("--task " + std::to_string(k) + " out of range (the file has " +
-                       std::to_string(ts.tasks.size()) + " tasks)");
-    const auto& t = ts.tasks[k];
-    img_path = std::filesystem::path(a.get("tasks")).parent_path().string() + "/" + t.query;
-    if (ts.exclusion > 0) {
-      opt.exclude_frame = t.query_frame;
-      opt.exclusion = ts.exclusion;
-    }
-    gt_boxes = t.changes;
-  } else if (!a.has("image")) {
-    throw UsageError("--image IMG (or --tasks FILE --task N) is required");
-  }
-  if (a.has("exclude-frame")) {
-    opt.exclude_frame = a.get_int("exclude-frame");
-    opt.exclusion = a.get_int("exclusion");
-  }
-  const cv::Mat img = read_image_file(img_path, cv::IMREAD_COLOR);
-  if (!gt_boxes.empty()) eval::clip_boxes(gt_boxes, img.cols, img.rows);
-  const DetectionResult r = det.detect(img, opt);
-
-  Json out = Json::object();
+// features, regions, scorer, references of a detection (detect --json and each stream line).
+void put_detection(Json& out, const DetectionResult& r) {
   Json feats = Json::array();
   for (const auto& f : r.features) {
     Json j = Json::object();
@@ -82,6 +38,138 @@ int run(const Args& a) {
   out["regions"] = regions;
   out["scorer"] = scorer_name(r.scorer);
   out["references"] = r.references;
+}
+
+// --stream: one JSON object per frame, written to FILE atomically at the end ('-': stdout,
+// a line as soon as its frame is done).
+int run_stream(const Args& a, const ChangeDetector& det, const DetectOptions& opt) {
+  if (!a.has("json-lines")) throw UsageError("--stream needs --json-lines FILE ('-' = stdout)");
+  for (const char* other : {"image", "tasks", "task", "overlay", "json"})
+    if (a.has(other)) throw UsageError(std::string("--stream does not take --") + other);
+  StreamOptions so;
+  so.detect = opt;
+  so.detect_changes = !a.flag("localize-only");
+  if (a.has("references")) {
+    try {
+      so.references = parse_stream_references(a.get("references"));
+    } catch (const std::invalid_argument& e) {
+      throw UsageError(std::string("--references: ") + e.what());
+    }
+  }
+  if (a.has("no-odometry")) so.use_odometry = false;
+  const auto seq = Sequence::Open(a.get("stream"));
+  if (seq->empty()) throw IoError(a.get("stream") + ": the stream has no frames");
+  if (seq->intrinsics() && seq->intrinsics()->valid()) so.camera = *seq->intrinsics();
+  // The sequence's time stamps when they increase (folders without times: frame numbers).
+  bool timed = true;
+  for (std::size_t i = 1; i < seq->size() && timed; ++i) timed = seq->frame(i).timestamp > seq->frame(i - 1).timestamp;
+  DetectionStream stream(det, so);
+  const std::string path = a.get("json-lines");
+  const bool to_stdout = path == "-";
+  std::string text;
+  Progress bar("detect --stream", seq->size());
+  std::size_t lost = 0;
+  double ms = 0;
+  for (std::size_t i = 0; i < seq->size(); ++i) {
+    const cv::Mat img = seq->load_image(i, cv::IMREAD_COLOR);
+    const StreamFrame f = stream.push(img, timed ? std::optional<double>(seq->frame(i).timestamp) : std::nullopt);
+    Json line = Json::object();
+    line["index"] = static_cast<double>(f.index);
+    line["timestamp"] = f.timestamp;
+    line["image"] = seq->frame(i).image_path;
+    Json loc = Json::array();
+    for (const auto& w : f.localization) {
+      Json j = Json::object();
+      j["frame"] = w.frame;
+      j["weight"] = w.weight;
+      loc.push_back(j);
+    }
+    line["localization"] = loc;
+    line["confidence"] = f.confidence;
+    line["lost"] = f.lost;
+    line["position"] = f.position;
+    line["motion"] = to_string(f.motion);
+    line["advance"] = f.advance;
+    line["references_from_posterior"] = f.references_from_posterior;
+    Json single = Json::array();
+    for (const auto& q : f.observation) {
+      if (single.size() >= 10) break;
+      Json j = Json::object();
+      j["frame"] = q.frame;
+      j["distance"] = q.distance;
+      single.push_back(j);
+    }
+    line["single_frame"] = single;
+    put_detection(line, f.detection);
+    line["ms"] = timings_json(f.ms);
+    const std::string s = line.dump() + "\n";
+    if (to_stdout) std::cout << s << std::flush;
+    else text += s;
+    lost += f.lost;
+    ms += f.ms.at("total");
+    bar.update(i + 1);
+  }
+  bar.finish();
+  if (!to_stdout) {
+    write_file_atomically(path, text.data(), text.size());
+    std::cout << path << ": " << seq->size() << " frames, " << lost << " lost, " << ms / seq->size()
+              << " ms per frame\n";
+  }
+  return 0;
+}
+
+int run(const Args& a) {
+  ChangeDetector det = ChangeDetector::load(a.get("map"));
+  if (a.has("top")) {
+    const int r = a.get_int("top");
+    if (r < 1) throw UsageError("--top must be >= 1, got " + std::to_string(r));
+    det.mutable_options().localization.top_r = r;
+  }
+  DetectOptions opt;
+  opt.use_motion_prior = !a.flag("no-prior");
+  if (a.has("scorer")) {
+    try {
+      opt.scorer = parse_scorer(a.get("scorer"));
+    } catch (const std::invalid_argument& e) {
+      throw UsageError(std::string("--scorer: ") + e.what());
+    }
+  }
+  // --no-prior keeps its meaning with the default scorer: the paper's L without the prior.
+  if (a.flag("no-prior") && !opt.scorer) opt.scorer = Scorer::PaperNoPrior;
+  if (a.has("exclude-frame")) {
+    opt.exclude_frame = a.get_int("exclude-frame");
+    opt.exclusion = a.get_int("exclusion");
+  }
+  if (a.has("stream")) return run_stream(a, det, opt);
+  for (const char* stream_only : {"json-lines", "localize-only", "references", "no-odometry"})
+    if (a.has(stream_only)) throw UsageError(std::string("--") + stream_only + " needs --stream");
+  std::string img_path = a.get("image");
+  std::vector<Box> gt_boxes;
+  if (a.has("tasks")) {
+    // One task of a tasks.json: its query, its exclusion, its ground-truth boxes.
+    if (!a.has("task")) throw UsageError("--tasks needs --task N");
+    if (a.has("image")) throw UsageError("give either --image or --tasks/--task");
+    const eval::TaskSet ts = eval::TaskSet::Read(a.get("tasks"));
+    const int k = a.get_int("task");
+    if (k < 0 || k >= static_cast<int>(ts.tasks.size()))
+      throw UsageError("--task " + std::to_string(k) + " out of range (the file has " +
+                       std::to_string(ts.tasks.size()) + " tasks)");
+    const auto& t = ts.tasks[k];
+    img_path = std::filesystem::path(a.get("tasks")).parent_path().string() + "/" + t.query;
+    if (ts.exclusion > 0) {
+      opt.exclude_frame = t.query_frame;
+      opt.exclusion = ts.exclusion;
+    }
+    gt_boxes = t.changes;
+  } else if (!a.has("image")) {
+    throw UsageError("--image IMG (or --tasks FILE --task N, or --stream SEQ) is required");
+  }
+  const cv::Mat img = read_image_file(img_path, cv::IMREAD_COLOR);
+  if (!gt_boxes.empty()) eval::clip_boxes(gt_boxes, img.cols, img.rows);
+  const DetectionResult r = det.detect(img, opt);
+
+  Json out = Json::object();
+  put_detection(out, r);
   Json loc = Json::array();
   for (const auto& q : r.localization) {
     Json j = Json::object();
@@ -105,8 +193,8 @@ int run(const Args& a) {
 
 const Register reg({"detect",
                     "per-feature change likelihoods of an image against a map; overlay picture",
-                    "--map MAP (--image IMG | --tasks FILE --task N) [--json FILE] [--overlay PNG] [--top R] [--scorer NAME] "
-                    "[--no-prior]",
+                    "--map MAP (--image IMG | --tasks FILE --task N | --stream SEQ --json-lines FILE) [--json FILE] "
+                    "[--overlay PNG] [--top R] [--scorer NAME] [--no-prior]",
                     {{"map", "MAP", "map file built by `changedet map build`", "", true},
                      {"image", "IMG", "query image", "", false},
                      {"tasks", "FILE", "take the query, exclusion and boxes from this tasks.json ...", "", false},
@@ -120,7 +208,20 @@ const Register reg({"detect",
                       "", false},
                      {"no-prior", "", "the paper's L without the motion prior (= --scorer paper_noprior)", "", false},
                      {"exclude-frame", "F", "leave map frames near F out (loop-closure protocol)", "", false},
-                     {"exclusion", "E", "frames each side of --exclude-frame left out", "400", false}},
+                     {"exclusion", "E", "frames each side of --exclude-frame left out", "400", false},
+                     {"stream", "SEQ",
+                      "the online detector over a stream (sequence folder, KITTI, Malaga, video): localization by a "
+                      "filter over the map position, changes per frame",
+                      "", false},
+                     {"json-lines", "FILE", "with --stream: one JSON object per frame ('-' = stdout, as they come)", "",
+                      false},
+                     {"localize-only", "", "with --stream: localization only, no change scores", "", false},
+                     {"references", "FROM",
+                      "with --stream: change references: 'checked' (default: the frame's own top-R unless the "
+                      "filter's posterior contradicts its top-1), 'posterior', 'single'",
+                      "", false},
+                     {"no-odometry", "", "with --stream: no visual odometry (the map's speed prior alone moves the belief)",
+                      "", false}},
                     0,
                     {},
                     run});

@@ -71,23 +71,61 @@ int run(const Args& a) {
     }
   }
   if (a.has("sweep-keyframe-step")) eo.sweep_keyframe_step = parse_int_list(a.get("sweep-keyframe-step"), "sweep-keyframe-step");
-  Progress bar("evaluate", tasks.tasks.size());
-  std::unique_ptr<Progress> sweep_bar;
-  const EvaluationReport rep =
-      evaluate_tasks(det, tasks, dataset, eo, [&](const std::string& stage, std::size_t d, std::size_t total) {
-        if (stage == "evaluate") {
-          bar.update(d);
-          return;
-        }
-        if (!sweep_bar) {
-          bar.finish();
-          sweep_bar = std::make_unique<Progress>(stage, total);
-        }
-        sweep_bar->update(d);
-      });
-  bar.finish();
-  if (sweep_bar) sweep_bar->finish();
+  for (const char* stream_only : {"warmup", "kidnaps"})
+    if (a.has(stream_only) && !a.flag("stream")) throw UsageError(std::string("--") + stream_only + " needs --stream");
+  // One bar per stage (evaluate, sweeps, stream localization, kidnaps).
+  std::unique_ptr<Progress> bar;
+  std::string bar_stage;
+  const auto progress = [&](const std::string& stage, std::size_t d, std::size_t total) {
+    if (!bar || stage != bar_stage) {
+      if (bar) bar->finish();
+      bar = std::make_unique<Progress>(stage, total);
+      bar_stage = stage;
+    }
+    bar->update(d);
+  };
+  EvaluationReport rep;
+  std::optional<StreamEvaluationReport> stream_rep;
+  if (a.flag("stream")) {
+    StreamEvaluationOptions so;
+    so.tasks = eo;
+    if (a.has("warmup")) {
+      so.warmup_frames = a.get_int("warmup");
+      if (so.warmup_frames < 0) throw UsageError("--warmup must be >= 0");
+    }
+    if (a.has("kidnaps")) {
+      so.kidnap_trials = a.get_int("kidnaps");
+      if (so.kidnap_trials < 0) throw UsageError("--kidnaps must be >= 0");
+    }
+    stream_rep = evaluate_stream(det, tasks, dataset, so, progress);
+    rep = stream_rep->single_frame;
+  } else {
+    rep = evaluate_tasks(det, tasks, dataset, eo, progress);
+  }
+  if (bar) bar->finish();
   Json j = rep.to_json();
+  if (stream_rep) {
+    // The stream's figures beside the single-frame ones (which stay at the top level).
+    Json s = Json::object();
+    s["warmup_frames"] = stream_rep->warmup_frames;
+    s["localization"] = stream_rep->localization.to_json();
+    const EvaluationReport& c = stream_rep->stream;
+    Json changes = Json::object();
+    changes["scorer"] = c.scorer;
+    changes["iair"] = c.iair;
+    changes["iair_ideal"] = c.iair_ideal;
+    changes["auc"] = c.auc;
+    changes["ap30"] = c.ap30;
+    changes["ap50"] = c.ap50;
+    changes["median_box_rank"] = c.median_box_rank;
+    changes["iair_paper"] = c.iair_paper;
+    changes["iair_without_motion_prior"] = c.iair_without_motion_prior;
+    Json rows = Json::array();
+    for (const auto& row : c.scorers) rows.push_back(row.to_json());
+    changes["scorers"] = rows;
+    s["changes"] = changes;
+    j["stream"] = s;
+  }
   j["dataset"] = dataset;
   j["parameters"] = det.options().to_json();
   if (a.has("json")) j.write_file(a.get("json"));
@@ -126,6 +164,20 @@ int run(const Args& a) {
                 << row.prior_effect.worse << ", equal " << row.prior_effect.equal << " (share "
                 << row.prior_effect.better_share << "); IAIR " << row.iair << " (without motion prior "
                 << row.iair_without_motion_prior << ")\n";
+    if (stream_rep) {
+      const StreamLocalizationStats& l = stream_rep->localization;
+      const EvaluationReport& c = stream_rep->stream;
+      std::cout << "stream over " << l.traversal << ": " << l.frames << " frames (" << l.localizable
+                << " localizable), top1 " << l.top1 << " (single frame " << l.top1_single << "), median error "
+                << l.median_error_m << " m (single frame " << l.median_error_single_m << " m), " << l.lost
+                << " lost; kidnaps " << l.kidnap_trials << ": relocalized within 5 frames " << l.relocalized_within
+                << ", median " << l.median_frames_to_relocalize << " frames, worst " << l.worst_frames_to_relocalize
+                << "; " << l.ms_per_frame << " ms per frame (filter " << l.ms_filter << ")\n";
+      if (!l.note.empty()) std::cout << "stream: " << l.note << "\n";
+      std::cout << "stream references (" << stream_rep->warmup_frames << " frames before each query): scorer "
+                << c.scorer << " IAIR " << c.iair << " (x" << c.iair / std::max(c.iair_ideal, 1e-9) << "), AUC " << c.auc
+                << ", AP30 " << c.ap30 << ", AP50 " << c.ap50 << "; paper scorer IAIR " << c.iair_paper << "\n";
+    }
     if (rep.sweep_frames_extracted > 0)
       std::cout << "sweeps: SBoW features of " << rep.sweep_frames_extracted << " map frames extracted, "
                 << rep.sweep_ms / 1000 << " s\n";
@@ -148,6 +200,13 @@ const Register reg({"evaluate",
                      {"no-prior", "", "build without the motion prior", "", false},
                      {"radius", "M", "a retrieved frame within M metres of the query is correct", "10", false},
                      {"max-tasks", "N", "evaluate the first N tasks only", "", false},
+                     {"stream", "",
+                      "also run the online detector: localization along the query traversal (query/ with "
+                      "query_poses.txt, else the dataset's own frames), kidnaps, and the tasks with references from "
+                      "the stream's posterior (JSON key 'stream')",
+                      "", false},
+                     {"warmup", "N", "with --stream: frames pushed before each task's query (default 10)", "", false},
+                     {"kidnaps", "N", "with --stream: kidnap trials along the traversal (default 20)", "", false},
                      {"sweep-r", "LIST", "also report IAIR for these R, e.g. 1,2,5,10", "", false},
                      {"scorers", "LIST",
                       "also compare these scorers on the same localization and points (JSON key scorers): verified, "

@@ -118,7 +118,8 @@ std::string help_text(const Command& cmd) {
 }
 
 bool is_output_option(const OptionSpec& o) {
-  return (o.name == "out" || o.name == "json" || o.name == "overlay" || o.name == "save-map") && o.value_name != "DIR";
+  return (o.name == "out" || o.name == "json" || o.name == "json-lines" || o.name == "overlay" || o.name == "save-map") &&
+         o.value_name != "DIR";
 }
 
 void check_outputs(const Command& cmd, const Args& a) {

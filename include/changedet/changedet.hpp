@@ -12,3 +12,5 @@
 #include "changedet/facade/options.hpp"   // ChangeDetectorOptions, set_option, read_options_file
 #include "changedet/facade/detector.hpp"  // ChangeDetector, DetectionResult, MapBuildStats
 #include "changedet/facade/evaluate.hpp"  // evaluate_tasks, EvaluationReport
+#include "changedet/facade/stream.hpp"    // DetectionStream, StreamOptions, StreamFrame (the online detector)
+#include "changedet/facade/evaluate_stream.hpp"  // evaluate_stream, evaluate_stream_localization

@@ -18,11 +18,11 @@ struct MapPositionFilterOptions {
   /// become log-likelihoods -(d - d_best) / (temperature * spread), spread = the median of
   /// those distances minus the best (the query's own scale, so queries of every image are
   /// comparable); frames not listed get the largest listed distance.
-  double observation_temperature = 0.25;
+  double observation_temperature = 0.5;
   /// Motion: a move of `advance` map units (arc length along the map) spreads each frame's
   /// mass as a Gaussian of sigma = motion_noise * |advance| + motion_noise_floor units.
-  double motion_noise = 0.5;
-  double motion_noise_floor = 1.0;
+  double motion_noise = 0.3;
+  double motion_noise_floor = 0.5;
   /// The robot may have been carried anywhere (kidnapped): this share of the predicted mass
   /// is spread uniformly over the map at every step.
   double kidnap_probability = 0.02;
@@ -51,8 +51,11 @@ struct MapPositionEstimate {
 };
 
 /// A discrete Bayes filter over the frames of a map. Frames are positioned by arc length
-/// along the map (metres when the map has poses or metric odometry; any monotone unit
-/// otherwise, e.g. the frame index). Not thread-safe: one filter per stream.
+/// along the map in any monotone unit; the options' distances are in that unit. The online
+/// detector (DetectionStream) measures it in the map's median frame step, so the defaults
+/// mean "frames at the map's typical spacing" whatever the map's speed or frame rate
+/// (docs/localization.md has the measurements behind them). Not thread-safe: one filter
+/// per stream.
 class MapPositionFilter {
  public:
   /// `positions[i]`: frame i's arc length, non-decreasing and finite. Starts uniform.

@@ -60,6 +60,54 @@ def _wrap_detector():
     cls.load = staticmethod(load_keeping_path)
 
 
+def _frames_of(source):
+    """(image, timestamp or None) pairs of a stream source: a Sequence, a path that
+    Sequence.open reads (folder, KITTI, Malaga, video), an OpenCV VideoCapture, or any
+    iterable of uint8 images (or of (image, timestamp) pairs)."""
+    import os
+    if isinstance(source, (str, os.PathLike)):
+        source = _c.Sequence.open(str(source))
+    if isinstance(source, _c.Sequence):
+        times = [source.frame(i).timestamp for i in range(len(source))]
+        increasing = all(b > a for a, b in zip(times, times[1:]))
+        for i in range(len(source)):
+            yield source.load_image(i), (times[i] if increasing else None)
+        return
+    if hasattr(source, "read") and hasattr(source, "isOpened"):  # cv2.VideoCapture
+        if not source.isOpened():
+            raise ValueError("stream: the VideoCapture is not open")
+        while True:
+            ok, image = source.read()
+            if not ok:
+                return
+            yield image, None
+    for item in source:
+        if isinstance(item, tuple) and len(item) == 2:
+            yield item[0], item[1]
+        else:
+            yield item, None
+
+
+def _add_stream(cls):
+    def stream(self, source, options=None, progress=None):
+        """The online detector over `source` (a Sequence, a path Sequence.open reads, a
+        cv2.VideoCapture, or an iterable of uint8 images or (image, timestamp) pairs): a
+        generator of StreamFrame, one per frame, as each frame is done. The stream's state
+        lives in the generator (changedet.DetectionStream for push() by hand).
+        progress(stage, done, total), when given, is called after every frame ("stream",
+        frames done, the sequence's length or 0 when unknown)."""
+        s = _c.DetectionStream(self, _c.StreamOptions() if options is None else options)
+        total = len(source) if isinstance(source, _c.Sequence) else 0
+        for k, (image, timestamp) in enumerate(_frames_of(source)):
+            frame = s.push(image, timestamp)
+            frame.image = image  # the overlay (display, changedet.plot) draws on it
+            if progress is not None:
+                progress("stream", k + 1, total)
+            yield frame
+
+    cls.stream = stream
+
+
 def _wrap_evaluate():
     evaluate = _c.evaluate
 
@@ -74,5 +122,6 @@ def _wrap_evaluate():
 def install():
     """Attaches reprs, display hooks and DataFrames; returns the wrapped evaluate()."""
     _wrap_detector()
+    _add_stream(_c.ChangeDetector)
     display.install(_c)
     return _wrap_evaluate()

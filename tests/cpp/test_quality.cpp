@@ -140,3 +140,97 @@ TEST_CASE("detect returns change regions, and a query of another size gets resul
   const DetectionResult rw = det.detect(wide);
   for (const auto& f : rw.features) REQUIRE((f.x >= 0 && f.x < 800 && f.y >= 0 && f.y < 450));
 }
+
+// ---- the online detector (issue #15) on the same pair ---------------------------------
+
+TEST_CASE("the stream localizes a simulated query traversal and relocalizes after kidnaps", "[stream][sim]") {
+  const PairSet& p = pair_set();
+  const ChangeDetector det = ChangeDetector::load(p.map);
+  StreamEvaluationOptions o;
+  o.kidnap_trials = 6;
+  o.kidnap_jump = 60;  // the traversal is 160 frames
+  o.settle_frames = 5;
+  o.max_recovery_frames = 20;
+  const StreamLocalizationStats st = evaluate_stream_localization(det, p.dir, 0, o);
+  INFO("stream top1 " << st.top1 << " single " << st.top1_single << ", median error " << st.median_error_m
+                      << " m (single " << st.median_error_single_m << "), kidnaps " << st.relocalized_within << "/"
+                      << st.kidnap_trials << ", worst " << st.worst_frames_to_relocalize << ", filter "
+                      << st.ms_filter << " ms");
+  REQUIRE(st.frames == 160);
+  REQUIRE(st.localizable == 160);
+  REQUIRE(st.top1 >= 0.99);
+  REQUIRE(st.top1 >= st.top1_single);
+  REQUIRE(st.median_error_m <= 0.6);
+  REQUIRE(st.kidnap_trials == 6);
+  REQUIRE(st.relocalized_within == 6);
+  REQUIRE(st.lost <= 2);  // the first frame or two, before the belief has gathered
+}
+
+TEST_CASE("the stream with single-frame references equals detect frame by frame", "[stream][sim]") {
+  const PairSet& p = pair_set();
+  const ChangeDetector det = ChangeDetector::load(p.map);
+  StreamOptions so;
+  so.references = StreamReferences::SingleFrame;
+  DetectionStream stream(det, so);
+  const auto files = stream_detail::image_files(p.dir + "/query");
+  REQUIRE(files.size() == 160);
+  for (std::size_t i = 40; i < 46; ++i) {
+    const cv::Mat img = read_image_file(files[i], cv::IMREAD_COLOR);
+    const StreamFrame f = stream.push(img, static_cast<double>(i));
+    const DetectionResult r = det.detect(img);
+    INFO("frame " << i);
+    REQUIRE(f.index == i - 40);
+    REQUIRE(f.detection.references == r.references);
+    REQUIRE(f.detection.features.size() == r.features.size());
+    for (std::size_t k = 0; k < r.features.size(); ++k) REQUIRE(f.detection.features[k].likelihood == r.features[k].likelihood);
+    REQUIRE(f.detection.regions.size() == r.regions.size());
+    REQUIRE(!f.localization.empty());
+    REQUIRE(f.observation.front().frame == r.localization.front().frame);
+  }
+  // The default (checked) references: the same as long as the posterior agrees with the frame.
+  DetectionStream checked(det);
+  for (std::size_t i = 40; i < 46; ++i) {
+    const cv::Mat img = read_image_file(files[i], cv::IMREAD_COLOR);
+    const StreamFrame f = checked.push(img, static_cast<double>(i));
+    if (!f.references_from_posterior) REQUIRE(f.detection.references == det.detect(img).references);
+    REQUIRE(!f.detection.regions.empty());
+  }
+}
+
+TEST_CASE("the stream refuses bad frames and keeps its state", "[stream][sim]") {
+  const PairSet& p = pair_set();
+  const ChangeDetector det = ChangeDetector::load(p.map);
+  StreamOptions so;
+  so.detect_changes = false;
+  DetectionStream stream(det, so);
+  const auto files = stream_detail::image_files(p.dir + "/query");
+  for (std::size_t i = 0; i < 5; ++i) stream.push(read_image_file(files[i], cv::IMREAD_COLOR), 10.0 + i);
+  const std::vector<double> belief = stream.filter().posterior();
+  REQUIRE(stream.frames() == 5);
+  const cv::Mat next = read_image_file(files[5], cv::IMREAD_COLOR);
+  REQUIRE_THROWS_WITH(stream.push(next, 13.0), Catch::Contains("before the previous one"));
+  REQUIRE_THROWS_WITH(stream.push(next, NAN), Catch::Contains("not finite"));
+  REQUIRE_THROWS_WITH(stream.push(cv::Mat(), 15.0), Catch::Contains("empty"));
+  cv::Mat half;
+  cv::resize(next, half, cv::Size(320, 240));
+  REQUIRE_THROWS_WITH(stream.push(half, 15.0), Catch::Contains("the stream's frames are 640x480"));
+  REQUIRE_THROWS_AS(stream.push(cv::Mat(480, 640, CV_32F, cv::Scalar(0)), 15.0), std::invalid_argument);
+  REQUIRE(stream.frames() == 5);
+  REQUIRE(stream.filter().posterior() == belief);
+  // The next good frame continues the stream; a reset starts a new one (any size).
+  const StreamFrame f = stream.push(next, 15.0);
+  REQUIRE(f.index == 5);
+  REQUIRE(f.detection.features.empty());  // detect_changes off
+  stream.reset();
+  REQUIRE(stream.frames() == 0);
+  REQUIRE(stream.push(half, 0.0).index == 0);  // frames of another size than the map's: scaled
+  StreamOptions bad;
+  bad.observation_top_k = 0;
+  REQUIRE_THROWS_WITH(DetectionStream(det, bad), Catch::Contains("observation_top_k"));
+  bad = {};
+  bad.min_reference_weight = 0;
+  REQUIRE_THROWS_WITH(DetectionStream(det, bad), Catch::Contains("min_reference_weight"));
+  REQUIRE_THROWS_WITH(DetectionStream(ChangeDetector()), Catch::Contains("no map"));
+  REQUIRE_THROWS_WITH(parse_stream_references("best"), Catch::Contains("checked, posterior, single"));
+  REQUIRE(parse_stream_references("posterior") == StreamReferences::Posterior);
+}

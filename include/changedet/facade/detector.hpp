@@ -274,14 +274,34 @@ class ChangeDetector {
     require_map("detect");
     check_query_image(image);
     check_top_r(options.top_r, "DetectOptions.top_r");
+    Timer t;
+    const cv::Mat work = to_map_size(image);
+    std::vector<QueryResult> localization = localize(work, 0, options);
+    const double localize_ms = t.lap();
+    DetectionResult r = detect_with_references(image, references_for(localization, options), options, work);
+    r.localization = std::move(localization);
+    r.ms["localize"] = localize_ms;
+    r.ms["total"] += localize_ms;
+    return r;
+  }
+
+  /// Change scores and regions of a query against given reference keyframes (e.g. from a
+  /// stream's posterior, see DetectionStream) instead of the query's own top-R; `work`, when
+  /// given, is the image already at the map's size. Result as detect, without localization.
+  DetectionResult detect_with_references(const cv::Mat& image, const std::vector<int>& references,
+                                         const DetectOptions& options = {}, const cv::Mat& work_image = {}) const {
+    require_map("detect");
+    check_query_image(image);
+    for (int f : references)
+      CHANGEDET_CHECK(f >= 0 && f < static_cast<int>(frames_.size()) && frames_[f].keyframe,
+                      "detect_with_references: frame " << f << " is not a keyframe of this map");
     DetectionResult r;
     r.image_size = image.size();
     r.scorer = options.scorer.value_or(options_.scorer_kind);
+    r.references = references;
     Timer t;
-    const cv::Mat work = to_map_size(image);
-    r.localization = localize(work, 0, options);
-    r.ms["localize"] = t.lap();
-    r.references = references_for(r.localization, options);
+    const cv::Mat work = work_image.empty() ? to_map_size(image) : work_image;
+    r.ms["localize"] = 0;
     sbow::ImageFeatures query = extractor_->extract(work);
     r.ms["extract"] = t.lap();
     std::vector<sbow::ImageFeatures> loaded;
@@ -300,7 +320,7 @@ class ChangeDetector {
     r.regions = rank_regions(r.features, r.scorer, !refs.empty());
     to_query_pixels(image.size(), r.features, r.regions);
     r.ms["score"] = t.lap();
-    r.ms["total"] = r.ms["localize"] + r.ms["extract"] + r.ms["score"];
+    r.ms["total"] = r.ms["extract"] + r.ms["score"];
     return r;
   }
 

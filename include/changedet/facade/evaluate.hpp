@@ -73,6 +73,11 @@ struct EvaluationOptions {
   /// median_background needs a map of one static viewpoint (imgdiff::is_static_viewpoint)
   /// from up to this many evenly spaced map frames.
   int background_frames = 60;
+  /// Where each task's change references come from: unset, the task's own single-frame
+  /// top-R (SPEC.md); set, this function of (task index, query image, the task's detect
+  /// options), e.g. a DetectionStream's posterior after the task's preceding frames
+  /// (evaluate_stream). Called from several threads at once.
+  std::function<std::vector<int>(std::size_t, const cv::Mat&, const DetectOptions&)> references;
 };
 
 /// One scorer's figures in EvaluationReport::scorers (QUALITY.md's measures).
@@ -423,7 +428,7 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
     sbow::ImageFeatures q = detector.extract_query(img, sweep_b ? &sift : nullptr);
     auto t2 = std::chrono::steady_clock::now();
     std::vector<QueryResult> top(loc.begin(), loc.begin() + std::min<std::size_t>(loc.size(), top_r));
-    const std::vector<int> refs = detector.references_for(top, d);
+    const std::vector<int> refs = options.references ? options.references(ti, img, d) : detector.references_for(top, d);
     // Each reference keyframe is read once for all the ways this query is scored.
     std::map<int, sbow::ImageFeatures> cache;
     const auto loaded = [&](const std::vector<int>& frames) {
