@@ -88,7 +88,7 @@ class MapPositionFilter {
   void normalize();
   std::vector<double> positions_;
   MapPositionFilterOptions options_;
-  std::vector<double> belief_, scratch_;
+  std::vector<double> belief_, scratch_, weights_;
   std::size_t steps_ = 0;
 };
 

@@ -62,12 +62,24 @@ void MapPositionFilter::predict(double advance, std::optional<double> sigma) {
   scratch_.assign(n, 0.0);
   const double peak = *std::max_element(belief_.begin(), belief_.end());
   const double reach = 4 * s;
+  // Frames holding less than 1e-6 of the peak are not moved one by one: their mass joins the
+  // uniform kidnap term (where it would end up within a few steps anyway), so a step costs
+  // O(frames near the mode x band) plus one pass, not O(frames x band).
+  double faint = 0;
+  // Sources in position order move their targets' window monotonically: two cursors instead
+  // of binary searches; each source's weights are computed once into `weights`.
+  std::size_t lo = 0, hi = 0;
+  std::vector<double>& weights = weights_;
   for (std::size_t i = 0; i < n; ++i) {
     const double b = belief_[i];
-    if (b <= peak * 1e-12) continue;  // far below anything that can win; skipping keeps it O(band)
+    if (b < peak * 1e-6) {
+      faint += b;
+      continue;
+    }
     const double centre = positions_[i] + advance;
-    auto lo = std::lower_bound(positions_.begin(), positions_.end(), centre - reach);
-    auto hi = std::upper_bound(positions_.begin(), positions_.end(), centre + reach);
+    while (lo < n && positions_[lo] < centre - reach) ++lo;
+    if (hi < lo) hi = lo;
+    while (hi < n && positions_[hi] <= centre + reach) ++hi;
     if (s == 0 || lo == hi) {
       // No frame within reach (or an exact move): the nearest frame to the target takes it.
       auto it = std::lower_bound(positions_.begin(), positions_.end(), centre);
@@ -76,17 +88,16 @@ void MapPositionFilter::predict(double advance, std::optional<double> sigma) {
       scratch_[j] += b;
       continue;
     }
+    weights.resize(hi - lo);
     double total = 0;
-    for (auto it = lo; it != hi; ++it) {
-      const double z = (*it - centre) / s;
-      total += std::exp(-0.5 * z * z);
+    for (std::size_t j = lo; j < hi; ++j) {
+      const double z = (positions_[j] - centre) / s;
+      total += weights[j - lo] = std::exp(-0.5 * z * z);
     }
-    for (auto it = lo; it != hi; ++it) {
-      const double z = (*it - centre) / s;
-      scratch_[static_cast<std::size_t>(it - positions_.begin())] += b * std::exp(-0.5 * z * z) / total;
-    }
+    const double scale = b / total;
+    for (std::size_t j = lo; j < hi; ++j) scratch_[j] += scale * weights[j - lo];
   }
-  const double uniform = options_.kidnap_probability / static_cast<double>(n);
+  const double uniform = (options_.kidnap_probability + (1 - options_.kidnap_probability) * faint) / static_cast<double>(n);
   for (std::size_t j = 0; j < n; ++j) belief_[j] = (1 - options_.kidnap_probability) * scratch_[j] + uniform;
   normalize();
 }
@@ -111,25 +122,23 @@ void MapPositionFilter::update(const std::vector<std::pair<int, double>>& distan
   double spread = d[d.size() / 2] - best;
   if (!(spread > 0)) spread = std::max(worst - best, std::max(std::abs(best), 1.0) * 1e-9);
   const double tau = options_.observation_temperature * spread;
-  // Log-likelihood per frame: unlisted frames as far as the farthest listed one (a frame
-  // listed twice keeps its smaller distance).
-  std::vector<double> distance_of(n, worst);
-  for (const auto& [frame, dist] : distances) distance_of[frame] = std::min(distance_of[frame], dist);
-  std::vector<double> loglik(n);
-  for (int j = 0; j < n; ++j) loglik[j] = -(distance_of[j] - best) / tau;
-  std::vector<double> logpost(n, -std::numeric_limits<double>::infinity());
-  double top = -std::numeric_limits<double>::infinity();
+  // Likelihood per frame relative to the best listed one (whose is 1): unlisted frames as far
+  // as the farthest listed one, one shared factor; a frame listed twice keeps its smaller
+  // distance. Every belief holds at least the kidnap floor after predict(), and the factors
+  // are >= exp(-(worst - best) / tau), so products stay far above double's underflow.
+  const double unlisted = std::exp(-(worst - best) / tau);
+  scratch_.assign(n, unlisted);
+  for (const auto& fd : distances) scratch_[fd.first] = 0;
+  for (const auto& [frame, dist] : distances) scratch_[frame] = std::max(scratch_[frame], std::exp(-(dist - best) / tau));
+  double mass = 0;
   for (int j = 0; j < n; ++j) {
-    if (belief_[j] <= 0 || (allowed && !allowed(j))) continue;
-    logpost[j] = std::log(belief_[j]) + loglik[j];
-    top = std::max(top, logpost[j]);
+    belief_[j] = (allowed && !allowed(j)) ? 0.0 : belief_[j] * scratch_[j];
+    mass += belief_[j];
   }
-  if (!std::isfinite(top)) {
+  if (!(mass > 0)) {
     // The belief lay only on frames this query may not use: start from uniform over the rest.
-    for (int j = 0; j < n; ++j)
-      if (!allowed || allowed(j)) logpost[j] = loglik[j], top = std::max(top, logpost[j]);
+    for (int j = 0; j < n; ++j) belief_[j] = (allowed && !allowed(j)) ? 0.0 : scratch_[j];
   }
-  for (int j = 0; j < n; ++j) belief_[j] = std::isfinite(logpost[j]) ? std::exp(logpost[j] - top) : 0.0;
   normalize();
 }
 
