@@ -1,5 +1,6 @@
 // changedet detect --map MAP --image IMG [--json FILE] [--overlay PNG] [--top R]
 // changedet detect --map MAP --stream SEQ --json-lines FILE   (the online detector)
+#include <cstdint>
 #include <filesystem>
 #include <iostream>
 #include <sstream>
@@ -40,6 +41,20 @@ void put_detection(Json& out, const DetectionResult& r) {
   out["references"] = r.references;
 }
 
+// [{frame, <key>}] of the first `most` (frame, value) pairs.
+template <class T, class Value>
+Json frames_json(const std::vector<T>& items, const char* key, Value value, std::size_t most = SIZE_MAX) {
+  Json out = Json::array();
+  for (const auto& it : items) {
+    if (out.size() >= most) break;
+    Json j = Json::object();
+    j["frame"] = it.frame;
+    j[key] = value(it);
+    out.push_back(j);
+  }
+  return out;
+}
+
 // --stream: one JSON object per frame, written to FILE atomically at the end ('-': stdout,
 // a line as soon as its frame is done).
 int run_stream(const Args& a, const ChangeDetector& det, const DetectOptions& opt) {
@@ -77,29 +92,14 @@ int run_stream(const Args& a, const ChangeDetector& det, const DetectOptions& op
     line["index"] = static_cast<double>(f.index);
     line["timestamp"] = f.timestamp;
     line["image"] = seq->frame(i).image_path;
-    Json loc = Json::array();
-    for (const auto& w : f.localization) {
-      Json j = Json::object();
-      j["frame"] = w.frame;
-      j["weight"] = w.weight;
-      loc.push_back(j);
-    }
-    line["localization"] = loc;
+    line["localization"] = frames_json(f.localization, "weight", [](const FrameWeight& w) { return w.weight; });
     line["confidence"] = f.confidence;
     line["lost"] = f.lost;
     line["position"] = f.position;
     line["motion"] = to_string(f.motion);
     line["advance"] = f.advance;
     line["references_from_posterior"] = f.references_from_posterior;
-    Json single = Json::array();
-    for (const auto& q : f.observation) {
-      if (single.size() >= 10) break;
-      Json j = Json::object();
-      j["frame"] = q.frame;
-      j["distance"] = q.distance;
-      single.push_back(j);
-    }
-    line["single_frame"] = single;
+    line["single_frame"] = frames_json(f.observation, "distance", [](const QueryResult& q) { return q.distance; }, 10);
     put_detection(line, f.detection);
     line["ms"] = timings_json(f.ms);
     const std::string s = line.dump() + "\n";
@@ -170,14 +170,7 @@ int run(const Args& a) {
 
   Json out = Json::object();
   put_detection(out, r);
-  Json loc = Json::array();
-  for (const auto& q : r.localization) {
-    Json j = Json::object();
-    j["frame"] = q.frame;
-    j["distance"] = q.distance;
-    loc.push_back(j);
-  }
-  out["localization"] = loc;
+  out["localization"] = frames_json(r.localization, "distance", [](const QueryResult& q) { return q.distance; });
   out["ms"] = timings_json(r.ms);
 
   if (a.has("overlay")) sbow::write_overlay_png(a.get("overlay"), img, r.features, gt_boxes, {}, r.regions);

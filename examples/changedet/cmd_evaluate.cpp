@@ -109,21 +109,7 @@ int run(const Args& a) {
     Json s = Json::object();
     s["warmup_frames"] = stream_rep->warmup_frames;
     s["localization"] = stream_rep->localization.to_json();
-    const EvaluationReport& c = stream_rep->stream;
-    Json changes = Json::object();
-    changes["scorer"] = c.scorer;
-    changes["iair"] = c.iair;
-    changes["iair_ideal"] = c.iair_ideal;
-    changes["auc"] = c.auc;
-    changes["ap30"] = c.ap30;
-    changes["ap50"] = c.ap50;
-    changes["median_box_rank"] = c.median_box_rank;
-    changes["iair_paper"] = c.iair_paper;
-    changes["iair_without_motion_prior"] = c.iair_without_motion_prior;
-    Json rows = Json::array();
-    for (const auto& row : c.scorers) rows.push_back(row.to_json());
-    changes["scorers"] = rows;
-    s["changes"] = changes;
+    s["changes"] = stream_rep->stream.to_json();  // every key of the single-frame report
     j["stream"] = s;
   }
   j["dataset"] = dataset;

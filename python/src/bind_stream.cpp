@@ -27,6 +27,8 @@ CHANGEDET_PYTHON_BINDINGS(31, stream) {
           [](StreamOptions& o, const std::string& v) { o.references = parse_stream_references(v); },
           "'checked' (default: the frame's own top-R unless the posterior contradicts its top-1), 'posterior', "
           "'single'")
+      .def_readwrite("veto_mass", &StreamOptions::veto_mass,
+                     "checked references: the posterior mass near the frame's own top-1 below which it is overruled")
       .def_readwrite("detect", &StreamOptions::detect, "per-frame DetectOptions (scorer, top_r, exclusion)")
       .def("check", &StreamOptions::check);
 

@@ -35,6 +35,17 @@
 namespace changedet {
 
 
+/// Milliseconds per stage: lap() returns the time since the last lap (or construction).
+struct StageTimer {
+  std::chrono::steady_clock::time_point t0 = std::chrono::steady_clock::now();
+  double lap() {
+    const auto now = std::chrono::steady_clock::now();
+    const double ms = std::chrono::duration<double, std::milli>(now - t0).count();
+    t0 = now;
+    return ms;
+  }
+};
+
 /// What build_map / add_frames did.
 struct MapBuildStats {
   std::size_t frames = 0;
@@ -626,15 +637,7 @@ class ChangeDetector {
   }
 
  private:
-  struct Timer {
-    std::chrono::steady_clock::time_point t0 = std::chrono::steady_clock::now();
-    double lap() {
-      const auto now = std::chrono::steady_clock::now();
-      const double ms = std::chrono::duration<double, std::milli>(now - t0).count();
-      t0 = now;
-      return ms;
-    }
-  };
+  using Timer = StageTimer;
 
   static void report(const Progress& p, const std::string& stage, std::size_t done, std::size_t total) {
     if (p) p(stage, done, total);

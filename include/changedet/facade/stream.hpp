@@ -22,9 +22,9 @@ namespace changedet {
 
 /// Where a stream frame's change references come from.
 enum class StreamReferences {
-  /// The frame's own single-frame top-R when its top-1 lies where the posterior says (within
-  /// the filter's confidence_radius of the best frame), else the posterior's: the filter
-  /// vetoes single-frame localizations the stream contradicts (default; measured best).
+  /// The frame's own single-frame top-R unless the posterior contradicts its top-1 (holds
+  /// less than veto_mass within the filter's confidence_radius of it), else the posterior's:
+  /// the filter vetoes single-frame localizations the stream rules out (default).
   Checked,
   Posterior,    ///< always the posterior's keyframes (posterior_references)
   SingleFrame,  ///< always the frame's own top-R, as ChangeDetector::detect
@@ -62,6 +62,9 @@ struct StreamOptions {
   /// (0 < value <= 1).
   double min_reference_weight = 0.05;
   StreamReferences references = StreamReferences::Checked;
+  /// Checked references: the frame's own top-1 is contradicted when the posterior holds less
+  /// than this mass within the filter's confidence_radius of it (0 <= value <= 1).
+  double veto_mass = 0.01;
   /// Per-frame detection options (scorer, top_r, exclusion; the exclusion also removes
   /// frames from the filter's belief).
   DetectOptions detect;
@@ -71,6 +74,7 @@ struct StreamOptions {
     CHANGEDET_CHECK(min_reference_weight > 0 && min_reference_weight <= 1,
                     "StreamOptions.min_reference_weight must be in (0, 1], got " << min_reference_weight);
     CHANGEDET_CHECK(!camera || camera->valid(), "StreamOptions.camera is not a valid camera");
+    CHANGEDET_CHECK(veto_mass >= 0 && veto_mass <= 1, "StreamOptions.veto_mass must be in [0, 1], got " << veto_mass);
   }
 };
 
@@ -136,7 +140,7 @@ class DetectionStream {
     StreamFrame out;
     out.index = index_;
     out.timestamp = t;
-    Stopwatch sw;
+    StageTimer sw;
     const cv::Mat work = map_->to_map_size(image);
     // Observation first (it may throw on a bad image: nothing has changed yet).
     DetectOptions loc = d;
@@ -247,16 +251,6 @@ class DetectionStream {
   }
 
  private:
-  struct Stopwatch {
-    std::chrono::steady_clock::time_point t0 = std::chrono::steady_clock::now();
-    double lap() {
-      const auto now = std::chrono::steady_clock::now();
-      const double ms = std::chrono::duration<double, std::milli>(now - t0).count();
-      t0 = now;
-      return ms;
-    }
-  };
-
   static const ChangeDetector& checked(const ChangeDetector& map, const StreamOptions& options) {
     options.check();
     CHANGEDET_CHECK(map.has_map(), "DetectionStream: the detector has no map (build_map or load first)");
@@ -300,8 +294,13 @@ class DetectionStream {
     const int r = d.top_r > 0 ? d.top_r : map_->options().localization.top_r;
     bool single = options_.references == StreamReferences::SingleFrame;
     if (options_.references == StreamReferences::Checked && !observation.empty() && best_frame >= 0) {
-      const double gap = filter_.positions()[observation.front().frame] - filter_.positions()[best_frame];
-      single = std::abs(gap) <= options_.filter.confidence_radius;
+      // Contradicted: the posterior holds almost nothing near the frame's own top-1.
+      const std::vector<double>& pos = filter_.positions();
+      const double at = pos[observation.front().frame], r0 = options_.filter.confidence_radius;
+      double mass = 0;
+      for (auto it = std::lower_bound(pos.begin(), pos.end(), at - r0); it != pos.end() && *it <= at + r0; ++it)
+        mass += filter_.posterior()[static_cast<std::size_t>(it - pos.begin())];
+      single = mass >= options_.veto_mass;
     }
     *from_posterior = !single;
     if (!single) return posterior_references(r, d);
