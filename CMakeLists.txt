@@ -29,6 +29,8 @@ find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs videoio feature
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(flann CONFIG REQUIRED)
 find_package(Threads REQUIRED)
+# ROS 1 bags as a Sequence kind (docs/bags.md): Debian's librosbag-storage-dev.
+find_package(RosbagStorage REQUIRED)
 
 add_compile_options(-Wall -Wextra)
 if(CHANGEDET_NATIVE)

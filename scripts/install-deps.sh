@@ -9,6 +9,8 @@ packages=(
   catch2 pybind11-dev python3-dev python3-numpy python3-pytest python3-matplotlib
   python3-pandas python3-tqdm python3-nbclient python3-nbformat python3-ipykernel
   opencv-doc libonnx-testdata python3-opencv
+  librosbag-storage-dev libroscpp-core-dev
+  python3-rosbag python3-sensor-msgs python3-nav-msgs python3-geometry-msgs
 )
 if [ "${CHANGEDET_WITH_CLANG:-0}" = 1 ]; then
   packages+=(clang libclang-rt-14-dev)

@@ -1,7 +1,9 @@
-changedet_add_module(core SOURCES types.cpp serialize.cpp map_file.cpp sequence.cpp json.cpp file_storage.cpp)
+changedet_add_module(core SOURCES types.cpp serialize.cpp map_file.cpp sequence.cpp bag_sequence.cpp json.cpp file_storage.cpp
+                     PRIVATE_LIBS RosbagStorage::RosbagStorage)
 changedet_add_test(core SOURCES
   ${PROJECT_SOURCE_DIR}/tests/cpp/test_core_types.cpp
   ${PROJECT_SOURCE_DIR}/tests/cpp/test_core_map_file.cpp
   ${PROJECT_SOURCE_DIR}/tests/cpp/test_core_sequence.cpp
   ${PROJECT_SOURCE_DIR}/tests/cpp/test_core_json.cpp
+  ${PROJECT_SOURCE_DIR}/tests/cpp/test_core_bag.cpp
   MODULES core)

@@ -225,16 +225,21 @@ cv::Mat read_image_file(const std::string& file, int flags) {
     bytes.resize(static_cast<std::size_t>(n));
     CHANGEDET_IO_CHECK(in.read(reinterpret_cast<char*>(bytes.data()), n), file << ": cannot read image file");
   }
+  return decode_image_bytes(bytes, file, flags);
+}
+
+cv::Mat decode_image_bytes(const std::vector<std::uint8_t>& bytes, const std::string& what, int flags) {
+  CHANGEDET_IO_CHECK(!bytes.empty(), what << ": empty image data");
   static const std::uint8_t png_sig[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1A, '\n'};
-  if (bytes.size() >= 8 && std::equal(png_sig, png_sig + 8, bytes.begin())) check_png(file, bytes);
-  else if (bytes.size() >= 3 && bytes[0] == 0xFF && bytes[1] == 0xD8 && bytes[2] == 0xFF) check_jpeg(file, bytes);
+  if (bytes.size() >= 8 && std::equal(png_sig, png_sig + 8, bytes.begin())) check_png(what, bytes);
+  else if (bytes.size() >= 3 && bytes[0] == 0xFF && bytes[1] == 0xD8 && bytes[2] == 0xFF) check_jpeg(what, bytes);
   cv::Mat m;
   try {
     m = cv::imdecode(bytes, flags);
   } catch (const cv::Exception& e) {
-    throw IoError(file + ": cannot decode image: " + e.what());
+    throw IoError(what + ": cannot decode image: " + e.what());
   }
-  CHANGEDET_IO_CHECK(!m.empty(), file << ": cannot decode image");
+  CHANGEDET_IO_CHECK(!m.empty(), what << ": cannot decode image");
   return m;
 }
 
@@ -280,9 +285,13 @@ double Sequence::path_length() const {
   return len;
 }
 
-std::unique_ptr<Sequence> Sequence::Open(const std::string& path) {
+std::unique_ptr<Sequence> Sequence::Open(const std::string& path, const SequenceOptions& options) {
   std::error_code ec;
   CHANGEDET_IO_CHECK(fs::exists(path, ec), path << ": no such file or folder");
+  if (!fs::is_directory(path, ec) && BagSequence::Detect(path)) return std::make_unique<BagSequence>(path, options);
+  CHANGEDET_CHECK(options.topic.empty() && options.pose_topic.empty() && options.camera_info_topic.empty(),
+                  path << ": topics are for ROS bags; this is not one (a "
+                       << (fs::is_directory(path, ec) ? "folder" : "file without the #ROSBAG header") << ")");
   if (fs::is_directory(path, ec)) {
     if (SequenceFolder::Detect(path)) return std::make_unique<SequenceFolder>(path);
     if (KittiSequence::Detect(path)) return std::make_unique<KittiSequence>(path);

@@ -13,16 +13,33 @@
 
 namespace changedet {
 
+/// How Sequence::Open reads a source. Only ROS bags use these today; for the other kinds a
+/// non-empty topic is refused (std::invalid_argument), so a typo is not silently ignored.
+struct SequenceOptions {
+  /// The bag's image topic (sensor_msgs/Image or sensor_msgs/CompressedImage); "" = the bag's
+  /// only image topic. None, several, or an unknown name: an IoError listing the image topics.
+  std::string topic;
+  /// The pose topic (nav_msgs/Odometry or geometry_msgs/PoseStamped); "" = the bag's only
+  /// pose topic when there is exactly one (none: frames without poses; several: an IoError
+  /// listing them), "none" = do not read poses.
+  std::string pose_topic;
+  /// The sensor_msgs/CameraInfo topic; "" = `<camera namespace>/camera_info`, the camera
+  /// namespace being the image topic without its last name (and without a trailing
+  /// `/compressed`): /cam/image_raw/compressed -> /cam/camera_info. Absent: no intrinsics.
+  std::string camera_info_topic;
+};
+
 /// An ordered sequence of frames with lazily loaded images.
 class Sequence {
  public:
   virtual ~Sequence() = default;
 
   /// Opens a sequence folder (INTERFACES.md), a KITTI odometry folder, a Malaga Urban
-  /// extract or a video file, chosen by what `path` holds. Throws IoError when none fits.
-  static std::unique_ptr<Sequence> Open(const std::string& path);
+  /// extract, a ROS 1 bag (BagSequence) or a video file, chosen by what `path` holds.
+  /// Throws IoError when none fits.
+  static std::unique_ptr<Sequence> Open(const std::string& path, const SequenceOptions& options = {});
 
-  /// "folder", "kitti", "malaga" or "video".
+  /// "folder", "kitti", "malaga", "bag" or "video".
   virtual std::string kind() const = 0;
   virtual const std::string& path() const = 0;
   virtual std::size_t size() const = 0;
@@ -103,6 +120,52 @@ class VideoSequence : public Sequence {
   std::vector<Frame> frames_;
   std::unique_ptr<Decoder> decoder_;
 };
+
+/// A ROS 1 bag (format 2.0, any chunk compression rosbag reads) through Debian's
+/// librosbag-storage (docs/bags.md). Open indexes the image topic's messages and reads each
+/// once for its header stamp (nothing is kept but the stamps and rosbag's index); load_image
+/// reads and decodes one message. Frames are in header-stamp order (ties: bag order; the
+/// bag's record times when every image stamp is 0). sensor_msgs/Image encodings: mono8, 8UC1,
+/// bgr8, rgb8, 8UC3, bgra8, rgba8, mono16 and 16UC1 (to 8 bits by dropping the low byte, as
+/// OpenCV reads a 16-bit PNG), bayer_rggb8/bggr8/gbrg8/grbg8 (OpenCV demosaicing), uyvy and
+/// yuyv (yuv422, yuv422_yuy2); sensor_msgs/CompressedImage: what cv::imdecode reads, PNG and
+/// JPEG checked as read_image_file checks files. Intrinsics: K of the first CameraInfo
+/// message (fx fy cx cy, its width and height). Poses: the pose messages taken as
+/// camera-to-world poses, interpolated to each image stamp (position linearly, rotation by
+/// slerp); frames outside the pose messages' time span get none. A damaged bag is an IoError
+/// at open; a damaged or unsupported image message, an IoError from load_image naming the
+/// message (so UnreadableFrames::Skip can leave it out). Thread-safe: reads are serialised.
+class BagSequence : public Sequence {
+ public:
+  explicit BagSequence(const std::string& file, const SequenceOptions& options = {});
+  ~BagSequence() override;
+  std::string kind() const override { return "bag"; }
+  const std::string& path() const override { return file_; }
+  std::size_t size() const override { return frames_.size(); }
+  const Frame& frame(std::size_t i) const override;
+  std::optional<CameraIntrinsics> intrinsics() const override { return intrinsics_; }
+  cv::Mat load_image(std::size_t i, int imread_flags = 1) const override;
+
+  /// The image topic read and its message type ("sensor_msgs/Image" or
+  /// "sensor_msgs/CompressedImage"); the pose topic ("" without poses).
+  const std::string& topic() const { return topic_; }
+  const std::string& message_type() const { return type_; }
+  const std::string& pose_topic() const { return pose_topic_; }
+  /// True for a file that starts like a ROS bag ("#ROSBAG V").
+  static bool Detect(const std::string& file);
+
+ private:
+  struct Reader;
+  std::string file_, topic_, type_, pose_topic_;
+  std::vector<Frame> frames_;
+  std::optional<CameraIntrinsics> intrinsics_;
+  std::unique_ptr<Reader> reader_;
+};
+
+/// Decodes an encoded image held in memory as read_image_file decodes a file (the same PNG
+/// and JPEG checks first); `what` names the source in errors.
+cv::Mat decode_image_bytes(const std::vector<std::uint8_t>& bytes, const std::string& what,
+                           int imread_flags = 1 /*cv::IMREAD_COLOR*/);
 
 /// What a map build does with a frame whose image is missing or cannot be decoded.
 enum class UnreadableFrames {
