@@ -17,6 +17,9 @@
 #include <set>
 #include <sstream>
 
+#include <dlfcn.h>
+#include <link.h>
+
 #include <Eigen/Geometry>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -240,6 +243,11 @@ void validate_bag(const std::string& file) {
         std::vector<std::uint8_t> entries(r.data_len);
         f.read(r.data_pos, entries.data(), entries.size(), "index entries");
         for (std::uint64_t k = 0; k < count; ++k) {
+          // rosbag skips (and prints an error for) an entry outside (0, 1) .. TIME_MAX.
+          const std::uint32_t sec = le32(&entries[k * 12]), nsec = le32(&entries[k * 12 + 4]);
+          CHANGEDET_IO_CHECK(nsec < 1000000000u && (sec != 0 || nsec != 0),
+                             file << ": damaged bag (index record at byte " << pos << ": entry " << k
+                                  << " has the invalid time " << sec << " s " << nsec << " ns)");
           const std::uint32_t off = le32(&entries[k * 12 + 8]);
           const bool ok = chunk.raw ? (chunk.inner.count(off) && chunk.inner.at(off) == kOpMessage)
                                     : std::uint64_t(off) + 12 <= chunk.size;
@@ -470,6 +478,29 @@ struct ByteSink {
   }
 };
 
+// rosbag::Bag loads its encryption plugin library (pluginlib) when it is constructed and
+// unloads it when destroyed: a dlopen with relocations and a dlclose per bag, 6x the cost of
+// opening a small bag. Loaded once here with RTLD_NODELETE, it stays mapped and those become
+// reference counts. Only a speed-up: without the library (another layout), nothing changes.
+void keep_rosbag_plugins_loaded() {
+  static const bool once = [] {
+    std::string dir;  // where the loaded librosbag_storage lies
+    dl_iterate_phdr(
+        [](dl_phdr_info* info, std::size_t, void* out) {
+          const std::string name = info->dlpi_name ? info->dlpi_name : "";
+          if (name.find("/librosbag_storage.so") == std::string::npos) return 0;
+          *static_cast<std::string*>(out) = fs::path(name).parent_path().string();
+          return 1;
+        },
+        &dir);
+    std::error_code ec;
+    const fs::path plugins = fs::path(dir) / "ros" / "librosbag_default_encryption_plugins.so";
+    if (!dir.empty() && fs::exists(plugins, ec)) dlopen(plugins.c_str(), RTLD_NOW | RTLD_NODELETE);
+    return true;
+  }();
+  (void)once;
+}
+
 std::string seconds(double t) {
   std::ostringstream os;
   os.precision(15);
@@ -522,6 +553,7 @@ BagSequence::BagSequence(const std::string& file, const SequenceOptions& options
   std::error_code ec;
   CHANGEDET_IO_CHECK(fs::is_regular_file(file, ec), file << ": bag file is missing");
   validate_bag(file);
+  keep_rosbag_plugins_loaded();
   Reader& rd = *reader_;
   std::map<std::string, Topic> topics;
   try {
