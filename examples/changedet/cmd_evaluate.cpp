@@ -7,6 +7,7 @@
 #include "changedet/changedet.hpp"
 #include "cli.hpp"
 #include "options_flags.hpp"
+#include "sequence_flags.hpp"
 
 namespace changedet::cli {
 namespace {
@@ -27,7 +28,13 @@ std::vector<int> parse_int_list(const std::string& s, const std::string& option)
 
 int run(const Args& a) {
   const std::string dataset = a.get("dataset");
+  // A ROS bag as the dataset: the map's frames come from it, the queries from the folder of
+  // the tasks file (docs/bags.md).
+  const bool bag = BagSequence::Detect(dataset);
+  if (bag && !a.has("tasks")) throw UsageError("--dataset " + dataset + " is a ROS bag: name the tasks with --tasks FILE");
   const std::string tasks_file = a.has("tasks") ? a.get("tasks") : dataset + "/tasks.json";
+  const SequenceOptions sequence_options = sequence_options_from_args(a, dataset);
+  const std::string query_dir = bag ? std::filesystem::absolute(tasks_file).parent_path().string() : dataset;
   const eval::TaskSet tasks = eval::TaskSet::Read(tasks_file);
   ChangeDetectorOptions opt = options_from_args(a);
   const bool custom = a.has("config") || a.has("set");
@@ -40,7 +47,7 @@ int run(const Args& a) {
   if (a.has("map")) {
     det = ChangeDetector::load(a.get("map"), custom ? std::optional<ChangeDetectorOptions>(opt) : std::nullopt);
   } else {
-    const auto seq = Sequence::Open(dataset);
+    const auto seq = Sequence::Open(dataset, sequence_options);
     if (vocabulary) det.set_vocabulary(vocabulary);
     Progress bar("map build", seq->size());
     const MapBuildStats st = det.build_map(*seq, [&](const std::string&, std::size_t d, std::size_t) { bar.update(d); });
@@ -51,6 +58,10 @@ int run(const Args& a) {
   }
 
   EvaluationOptions eo;
+  if (bag) {
+    eo.map_sequence = dataset;
+    eo.map_sequence_options = sequence_options;
+  }
   eo.radius_m = a.get_double("radius");
   if (eo.radius_m <= 0) throw UsageError("--radius must be > 0");
   if (a.has("max-tasks")) eo.max_tasks = a.get_int("max-tasks");
@@ -74,7 +85,7 @@ int run(const Args& a) {
   Progress bar("evaluate", tasks.tasks.size());
   std::unique_ptr<Progress> sweep_bar;
   const EvaluationReport rep =
-      evaluate_tasks(det, tasks, dataset, eo, [&](const std::string& stage, std::size_t d, std::size_t total) {
+      evaluate_tasks(det, tasks, query_dir, eo, [&](const std::string& stage, std::size_t d, std::size_t total) {
         if (stage == "evaluate") {
           bar.update(d);
           return;
@@ -160,7 +171,9 @@ const Register reg({"evaluate",
                      {"sweep-keyframe-step", "LIST",
                       "also report the motion-prior effect when references are every STEP-th frame, e.g. 1,2,5,10,20; "
                       "features of frames that are not map keyframes are extracted from DIR's images",
-                      "", false}},
+                      "", false},
+                     {"topic", "T", "image topic when DIR is a ROS bag (queries: relative to the --tasks file)", "", false},
+                     kPoseTopicOption},
                     0,
                     {},
                     run});

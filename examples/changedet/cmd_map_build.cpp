@@ -4,6 +4,7 @@
 #include "changedet/changedet.hpp"
 #include "cli.hpp"
 #include "options_flags.hpp"
+#include "sequence_flags.hpp"
 
 namespace changedet::cli {
 namespace {
@@ -18,7 +19,7 @@ int run(const Args& a) {
     vocabulary = std::make_shared<const Vocabulary>(load_vocabulary_file(a.get("vocabulary"), &opt.bolcf.features));
   ChangeDetector det(opt);
   if (vocabulary) det.set_vocabulary(vocabulary);
-  const auto seq = Sequence::Open(a.get("sequence"));
+  const auto seq = open_sequence(a.get("sequence"), a);
   std::string stage;
   std::unique_ptr<Progress> bar;
   const MapBuildStats st = det.build_map(*seq, [&](const std::string& s, std::size_t done, std::size_t total) {
@@ -51,14 +52,16 @@ int run(const Args& a) {
 
 const Register reg({"map build",
                     "builds a view-sequence map file from a sequence folder",
-                    "--sequence DIR --out MAP [--vocabulary FILE] [--config YAML] [--set KEY=VALUE,...] [--no-prior] [--skip-unreadable]",
-                    {{"sequence", "DIR", "the map's images (sequence folder, KITTI, Malaga or video)", "", true},
+                    "--sequence DIR --out MAP [--vocabulary FILE] [--config YAML] [--set KEY=VALUE,...] [--no-prior] [--skip-unreadable] [--topic T] [--pose-topic T]",
+                    {{"sequence", "DIR", "the map's images (sequence folder, KITTI, Malaga, video or ROS bag)", "", true},
                      {"out", "MAP", "map file to write (atomically)", "", true},
                      {"vocabulary", "FILE", "BoLCF vocabulary from `changedet vocab train` (else trained on the map)", "", false},
                      kConfigOption,
                      kSetOption,
                      {"no-prior", "", "build without a motion prior (ablation)", "", false},
-                     {"skip-unreadable", "", "leave out frames whose image is missing or undecodable (default: fail)", "", false}},
+                     {"skip-unreadable", "", "leave out frames whose image is missing or undecodable (default: fail)", "", false},
+                     kTopicOption,
+                     kPoseTopicOption},
                     0,
                     {},
                     run});

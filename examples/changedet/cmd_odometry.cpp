@@ -19,6 +19,7 @@
 #include "changedet/core.hpp"
 #include "changedet/egomotion.hpp"
 #include "cli.hpp"
+#include "sequence_flags.hpp"
 
 namespace changedet::cli {
 namespace {
@@ -60,7 +61,7 @@ EgoMotionOptions options_from(const Args& a) {
 
 int run(const Args& a) {
   const EgoMotionOptions opt = options_from(a);
-  const auto seq = Sequence::Open(a.get("sequence"));
+  const auto seq = open_sequence(a.get("sequence"), a);
   CHANGEDET_RUNTIME(seq->intrinsics().has_value(),
                     seq->path() << ": no intrinsics (calib.txt with fx fy cx cy is needed for odometry)");
   const int first = a.get_int("first"), count = a.get_int("frames");
@@ -187,7 +188,7 @@ int run(const Args& a) {
 const Register reg({"odometry",
                     "visual odometry, curvature, anomaly flags and keyframes per frame",
                     "--sequence DIR [--json FILE] [options]",
-                    {{"sequence", "DIR", "sequence folder, KITTI or Malaga folder, or video", "", true},
+                    {{"sequence", "DIR", "sequence folder, KITTI or Malaga folder, video or ROS bag", "", true},
                      {"json", "FILE", "write per-frame results as JSON ('-' = stdout)", "", false},
                      {"first", "N", "first frame", "0", false},
                      {"frames", "N", "number of frames (0 = all)", "0", false},
@@ -202,7 +203,9 @@ const Register reg({"odometry",
                      {"max-corners", "N", "KLT corners kept alive", "1000", false},
                      {"speed", "M/S", "metric steps from a constant speed when there are no poses", "0", false},
                      {"unit-scale", "", "unit steps even when the sequence has poses", "", false},
-                     {"verbose", "", "print a line per frame", "", false}},
+                     {"verbose", "", "print a line per frame", "", false},
+                     kTopicOption,
+                     kPoseTopicOption},
                     0,
                     {},
                     run});

@@ -3,6 +3,7 @@
 
 #include "changedet/bolcf.hpp"
 #include "cli.hpp"
+#include "sequence_flags.hpp"
 
 namespace changedet::cli {
 namespace {
@@ -16,7 +17,7 @@ int run(const Args& a) {
   } catch (const std::invalid_argument& e) {
     throw UsageError(e.what());
   }
-  const auto seq = Sequence::Open(a.get("sequence"));
+  const auto seq = open_sequence(a.get("sequence"), a);
   auto extractor = LocalFeatureExtractor::Create(o.features);
   VocabularyStats st;
   const Vocabulary v = train_vocabulary(*seq, *extractor, o.vocabulary, &st);
@@ -29,12 +30,13 @@ int run(const Args& a) {
 
 const Register reg({"vocab train",
                     "trains a BoLCF vocabulary on an independent image set",
-                    "--sequence DIR --out FILE [--words N] [--branching B] [--config YAML]",
-                    {{"sequence", "DIR", "training images (sequence folder, KITTI, Malaga or video)", "", true},
+                    "--sequence DIR --out FILE [--words N] [--branching B] [--config YAML] [--topic T]",
+                    {{"sequence", "DIR", "training images (sequence folder, KITTI, Malaga, video or ROS bag)", "", true},
                      {"out", "FILE", "vocabulary file to write", "", true},
                      {"words", "N", "maximum number of words (2..1048576, SPEC default 2^20)", "", false},
                      {"branching", "B", "k-means branching factor (default 32)", "", false},
-                     {"config", "YAML", "options (a 'bolcf' mapping; see docs/bolcf.md)", "", false}},
+                     {"config", "YAML", "options (a 'bolcf' mapping; see docs/bolcf.md)", "", false},
+                     kTopicOption},
                     0,
                     {},
                     run});

@@ -111,9 +111,24 @@ CHANGEDET_PYTHON_BINDINGS(0, core) {
       .def("end_frame", &Track::end_frame);
 
   py::class_<Sequence, std::shared_ptr<Sequence>>(m, "Sequence",
-                                                  "An image sequence (folder, KITTI, Malaga or video); images load lazily.")
+                                                  "An image sequence (folder, KITTI, Malaga, ROS bag or video); images load lazily.")
       .def_static(
-          "open", [](const std::string& p) { return std::shared_ptr<Sequence>(Sequence::Open(p)); }, py::arg("path"))
+          "open",
+          [](const std::string& p, const std::string& topic, const std::string& pose_topic,
+             const std::string& camera_info_topic) {
+            SequenceOptions o;
+            o.topic = topic;
+            o.pose_topic = pose_topic;
+            o.camera_info_topic = camera_info_topic;
+            py::gil_scoped_release release;  // a bag is indexed on open
+            return std::shared_ptr<Sequence>(Sequence::Open(p, o));
+          },
+          py::arg("path"), py::kw_only(), py::arg("topic") = "", py::arg("pose_topic") = "",
+          py::arg("camera_info_topic") = "",
+          "Opens a sequence folder, KITTI or Malaga folder, video, or ROS 1 bag. For a bag: `topic` is the image "
+          "topic (default: its only one), `pose_topic` the nav_msgs/Odometry or geometry_msgs/PoseStamped topic "
+          "(default: its only one; 'none': no poses), `camera_info_topic` the CameraInfo topic (default: "
+          "<camera namespace>/camera_info). Topics for a source that is not a bag: ValueError.")
       .def_property_readonly("kind", &Sequence::kind)
       .def_property_readonly("path", &Sequence::path)
       .def("__len__", &Sequence::size)

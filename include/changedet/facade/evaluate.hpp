@@ -63,6 +63,7 @@ struct EvaluationOptions {
   /// `scorers` (anything Sequence::Open reads,
   /// holding the map's frames in order); "" = the dataset folder.
   std::string map_sequence;
+  SequenceOptions map_sequence_options;  ///< how map_sequence is opened (a ROS bag's topics)
   eval::RankOptions rank;
   /// Scorers compared on the same localization and the same feature points, reported in
   /// EvaluationReport::scorers: "verified" (= "default"), "paper", "paper_noprior",
@@ -376,7 +377,7 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
   cv::Mat background;
   if (need_images) {
     const std::string seq_path = options.map_sequence.empty() ? dataset_dir : options.map_sequence;
-    map_images = Sequence::Open(seq_path);
+    map_images = Sequence::Open(seq_path, options.map_sequence.empty() ? SequenceOptions{} : options.map_sequence_options);
     CHANGEDET_RUNTIME(map_images->size() == detector.size(),
                       "evaluate_tasks: the image baselines read the map's images from "
                           << seq_path << ", which holds " << map_images->size() << " frames; the map has "
@@ -596,7 +597,7 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
     std::vector<Extracted> extracted(todo.size());
     if (!todo.empty()) {
       const std::string seq_path = options.map_sequence.empty() ? dataset_dir : options.map_sequence;
-      const auto seq = Sequence::Open(seq_path);
+      const auto seq = Sequence::Open(seq_path, options.map_sequence.empty() ? SequenceOptions{} : options.map_sequence_options);
       CHANGEDET_RUNTIME(seq->size() == frames.size(),
                         "evaluate_tasks: the B / keyframe-step sweeps read the map's images from "
                             << seq_path << ", which holds " << seq->size() << " frames; the map has "
