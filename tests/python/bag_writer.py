@@ -67,7 +67,14 @@ def mosaic_rggb(bgr):
 
 
 def image_message(path, encoding, t, step_pad=0, step_override=None, big_endian=False):
-    """A sensor_msgs/Image (raw encodings) or CompressedImage (png, jpeg) of an image file."""
+    """A sensor_msgs/Image (raw encodings) or CompressedImage (png, jpeg; file: the file's own
+    bytes) of an image file."""
+    if encoding == "file":  # a CompressedImage of the image file's own bytes
+        m = CompressedImage()
+        m.header.stamp = stamp(t)
+        m.format = "png" if str(path).endswith(".png") else "jpeg"
+        m.data = pathlib.Path(path).read_bytes()
+        return m
     if encoding in ("png", "jpeg"):
         m = CompressedImage()
         m.header.stamp = stamp(t)
@@ -135,7 +142,7 @@ def camera_namespace(topic):
 
 def write_bag(seq, out, encoding="mono8", topic=None, camera_info=True, poses="odometry", compression="none",
               frames=None, stamps=None, extra_image_topic=None, images_too=True, step_pad=0, step_override=None,
-              big_endian=False, pose_topic="/odom"):
+              big_endian=False, pose_topic="/odom", short_definitions=False):
     """Writes the folder `seq` into the bag `out`; returns the image topic. `stamps` (per frame)
     replaces the header stamps (record times stay i + 0.01, in frame order)."""
     if not HAVE_ROSBAG:
@@ -144,8 +151,17 @@ def write_bag(seq, out, encoding="mono8", topic=None, camera_info=True, poses="o
     if frames is not None:
         images = images[:frames]
     if topic is None:
-        topic = "/camera/image_raw/compressed" if encoding in ("png", "jpeg") else "/camera/image_raw"
+        topic = "/camera/image_raw/compressed" if encoding in ("png", "jpeg", "file") else "/camera/image_raw"
     ns = camera_namespace(topic)
+
+    def put(bag, name, msg, t):
+        # short_definitions: connection records without the (long) message definition text,
+        # which the reader does not need (the fuzz seeds stay small).
+        header = None
+        if short_definitions:
+            header = {"topic": name, "type": msg._type, "md5sum": msg._md5sum, "message_definition": ""}
+        bag.write(name, msg, t, connection_header=header)
+
     with rosbag.Bag(str(out), "w", compression=compression) as bag:
         if camera_info and calib:
             first = cv2.imread(str(images[0]), cv2.IMREAD_GRAYSCALE)
@@ -158,14 +174,14 @@ def write_bag(seq, out, encoding="mono8", topic=None, camera_info=True, poses="o
             ci.K = [fx, 0, cx, 0, fy, cy, 0, 0, 1]
             ci.R = [1, 0, 0, 0, 1, 0, 0, 0, 1]
             ci.P = [fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0]
-            bag.write(ns + "/camera_info", ci, genpy.Time.from_sec(0.005))
+            put(bag, ns + "/camera_info", ci, genpy.Time.from_sec(0.005))
         for i, path in enumerate(images):
             t = float(i) if stamps is None else float(stamps[i])
             record = genpy.Time.from_sec(i + 0.01)
             if images_too:
-                bag.write(topic, image_message(path, encoding, t, step_pad, step_override, big_endian), record)
+                put(bag, topic, image_message(path, encoding, t, step_pad, step_override, big_endian), record)
             if extra_image_topic:
-                bag.write(extra_image_topic, image_message(path, "mono8", t), record)
+                put(bag, extra_image_topic, image_message(path, "mono8", t), record)
             if poses and i < len(pose_rows):
                 P = pose_rows[i]
                 x, y, z, w = quaternion(P[:, :3])
@@ -180,13 +196,13 @@ def write_bag(seq, out, encoding="mono8", topic=None, camera_info=True, poses="o
                 m.header.frame_id = "world"
                 pose.position.x, pose.position.y, pose.position.z = P[:, 3]
                 pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = x, y, z, w
-                bag.write(pose_topic, m, record)
+                put(bag, pose_topic, m, record)
     return topic
 
 
 def write_seeds(out_dir):
-    """Tiny bags (< 20 KB) of 16x12 images for the fuzz corpus: every message kind the reader
-    decodes, each chunk compression."""
+    """Tiny bags (< 20 KB) of two 16x12 images for the fuzz corpus (fuzz_bag's input format: an
+    options byte, then the bag): every image encoding kind, pose message and chunk compression."""
     import tempfile
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -194,17 +210,22 @@ def write_seeds(out_dir):
         seq = pathlib.Path(tmp) / "seq"
         (seq / "images").mkdir(parents=True)
         rng = np.random.default_rng(1)
-        for i in range(3):
+        for i in range(2):
             img = rng.integers(0, 255, (12, 16, 3), dtype=np.uint8)
             cv2.imwrite(str(seq / "images" / f"{i:06d}.png"), img)
         (seq / "calib.txt").write_text("20 20 8 6\n")
-        (seq / "poses.txt").write_text("".join(f"1 0 0 {i} 0 1 0 0 0 0 1 {0.5 * i}\n" for i in range(3)))
-        cases = [("mono8", "none", "odometry"), ("bgr8", "lz4", "pose_stamped"), ("rgb8", "bz2", "odometry"),
-                 ("mono16", "none", None), ("bayer_rggb8", "none", "odometry"), ("png", "none", "odometry"),
-                 ("jpeg", "lz4", None)]
-        for enc, comp, poses in cases:
-            out = out_dir / f"{enc}_{comp}.bag"
-            write_bag(seq, out, encoding=enc, compression=comp, poses=poses)
+        (seq / "poses.txt").write_text("".join(f"1 0 0 {i} 0 1 0 0 0 0 1 {0.5 * i}\n" for i in range(2)))
+        # (encoding, chunk compression, poses, CameraInfo): the message definitions in the
+        # connection records take most of the bytes, so each seed has few topics.
+        cases = [("mono8", "none", "odometry", False), ("bgr8", "lz4", "pose_stamped", False),
+                 ("rgb8", "bz2", None, True), ("mono16", "none", None, False), ("bayer_rggb8", "none", None, False),
+                 ("png", "none", "pose_stamped", False), ("jpeg", "lz4", None, True)]
+        for k, (enc, comp, poses, info) in enumerate(cases):
+            bag = pathlib.Path(tmp) / "seed.bag"
+            write_bag(seq, bag, encoding=enc, compression=comp, poses=poses, camera_info=info, short_definitions=True)
+            # fuzz_bag's input: one byte of topic options (here: alternately none and "/camera/image_raw"), the bag.
+            out = out_dir / f"{enc}_{comp}.seed"
+            out.write_bytes(bytes([k % 2]) + bag.read_bytes())
             assert out.stat().st_size < 20000, out
 
 

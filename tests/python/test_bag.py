@@ -1,0 +1,179 @@
+"""ROS 1 bags as sequences (docs/bags.md): a simulated sequence written into bags by Debian's
+python3-rosbag (bag_writer.py, independent of the C++ reader) reads back as the same images,
+and `map build` / `evaluate` on the bag give what they give on the folder."""
+import json
+import pathlib
+import shutil
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+import changedet as cd
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import bag_writer  # noqa: E402
+
+pytestmark = pytest.mark.skipif(not bag_writer.HAVE_ROSBAG,
+                                reason="python3-rosbag is not installed (bash scripts/install-deps.sh)")
+
+
+def run(cli, *args):
+    return subprocess.run([cli, *map(str, args)], capture_output=True, text=True)
+
+
+@pytest.fixture(scope="module")
+def town(tmp_path_factory):
+    import os
+    exe = os.environ.get("CHANGEDET_BIN")
+    if not exe or not os.path.exists(exe):
+        pytest.skip("CHANGEDET_BIN not set (run through ctest)")
+    root = tmp_path_factory.mktemp("bag")
+    data = root / "town"
+    r = run(exe, "simulate", "--out", data, "--frames", "60", "--size", "320x240", "--fps", "5",
+            "--exclusion", "12", "--task-step", "6", "--seed", "5")
+    assert r.returncode == 0, r.stderr
+    bags = {}
+    for enc in ("file", "png", "mono8", "bgr8", "jpeg"):
+        bags[enc] = root / f"town_{enc}.bag"
+        bag_writer.write_bag(data, bags[enc], encoding=enc, compression="lz4" if enc == "bgr8" else "none")
+    return exe, data, bags
+
+
+def test_bag_images_equal_the_folder(town):
+    _, data, bags = town
+    folder = cd.Sequence.open(str(data))
+    for enc, path in bags.items():
+        seq = cd.Sequence.open(str(path))
+        assert seq.kind == "bag" and len(seq) == len(folder)
+        assert seq.has_poses()
+        k, f = seq.intrinsics(), folder.intrinsics()
+        assert (k.fx, k.fy, k.cx, k.cy, k.width, k.height) == (f.fx, f.fy, f.cx, f.cy, f.width, f.height)
+        for i in (0, 17, len(seq) - 1):
+            assert seq.frame(i).timestamp == folder.frame(i).timestamp
+            np.testing.assert_allclose(seq.frame(i).pose.matrix3x4(), folder.frame(i).pose.matrix3x4(), atol=1e-9)
+            gray, fgray = seq.load_image(i, gray=True), folder.load_image(i, gray=True)
+            color, fcolor = seq.load_image(i), folder.load_image(i)
+            if enc == "file":  # the folder's own JPEG bytes
+                assert np.array_equal(color, fcolor) and np.array_equal(gray, fgray)
+            elif enc == "png":  # the folder's colour pixels, PNG-encoded
+                assert np.array_equal(color, fcolor)
+            elif enc == "bgr8":
+                assert np.array_equal(color, fcolor)
+            elif enc == "mono8":
+                assert np.array_equal(gray, fgray)
+            else:  # jpeg: lossy
+                assert np.abs(color.astype(int) - fcolor).mean() < 3
+
+
+def map_info(exe, path):
+    r = run(exe, "map", "info", path, "--json", "-")
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+def test_map_build_from_a_bag_equals_the_folder(town, tmp_path):
+    exe, data, bags = town
+    maps = {}
+    for name, src in (("folder", data), ("file", bags["file"]), ("mono8", bags["mono8"])):
+        maps[name] = tmp_path / f"{name}.map"
+        r = run(exe, "map", "build", "--sequence", src, "--out", maps[name])
+        assert r.returncode == 0, r.stderr
+    # Without poses on both sides (a copy of the folder without poses.txt, the bag read with
+    # pose_topic none), to compare the rest exactly.
+    bare = tmp_path / "bare"
+    shutil.copytree(data, bare)
+    (bare / "poses.txt").unlink()
+    maps["bare_folder"] = tmp_path / "bare_folder.map"
+    maps["bare_file"] = tmp_path / "bare_file.map"
+    for out, args in ((maps["bare_folder"], ["--sequence", bare]),
+                      (maps["bare_file"], ["--sequence", bags["file"], "--pose-topic", "none"])):
+        r = run(exe, "map", "build", *args, "--out", out)
+        assert r.returncode == 0, r.stderr
+
+    def compare(ref, name, allowed):
+        # The same frames, keyframes, words and parameters; every section byte for byte except
+        # the frame table, whose image paths are empty for a bag (its frames are no files), and
+        # the odometry, which records each frame's time in ms (two builds of the same folder
+        # differ there too) and, with poses, a metric scale from poses that went through a
+        # quaternion in the bag (equal to 1e-9, not to the last bit).
+        ri, info = map_info(exe, maps[ref]), map_info(exe, maps[name])
+        for key in ("frames", "keyframes", "motion_words", "vocabulary_words", "parameters"):
+            assert info[key] == ri[key], (name, key)
+        a, b = cd.MapFileReader(str(maps[ref])), cd.MapFileReader(str(maps[name]))
+        names = [n for n, _ in a.sections()]
+        assert names == [n for n, _ in b.sections()]
+        differing = [n for n in names if a.read(n) != b.read(n)]
+        assert set(differing) <= allowed and "map.frames" in differing, (name, differing)
+        return differing
+
+    # The bag of the folder's own JPEG bytes: the same map.
+    for ref, name in (("bare_folder", "bare_file"), ("folder", "file")):
+        compare(ref, name, {"map.frames", "egomotion.odometry"})
+    # The mono8 bag holds the folder's images decoded in grey: the same keyframes, but the BoLCF
+    # and SBoW sections differ (a map build reads colour frames for them, and a grey frame made
+    # colour is not the colour frame).
+    mono, folder = map_info(exe, maps["mono8"]), map_info(exe, maps["folder"])
+    assert (mono["frames"], mono["keyframes"]) == (folder["frames"], folder["keyframes"])
+
+
+def test_evaluate_on_a_bag_equals_the_folder(town, tmp_path):
+    exe, data, bags = town
+    out = {}
+    for name, args in (("folder", ["--dataset", data]),
+                       ("bag", ["--dataset", bags["file"], "--tasks", data / "tasks.json",
+                                "--topic", "/camera/image_raw/compressed"])):
+        r = run(exe, "evaluate", *args, "--max-tasks", "3", "--json", tmp_path / f"{name}.json")
+        assert r.returncode == 0, r.stderr
+        out[name] = json.loads((tmp_path / f"{name}.json").read_text())
+    for key in ("tasks", "boxes", "iair", "iair_without_motion_prior", "localization"):
+        assert out["bag"][key] == out["folder"][key], key
+    r = run(exe, "evaluate", "--dataset", bags["file"])
+    assert r.returncode == 2 and "--tasks" in r.stderr
+
+
+def test_cli_topics(town, tmp_path):
+    exe, data, bags = town
+    two = tmp_path / "two.bag"
+    bag_writer.write_bag(data, two, encoding="mono8", frames=8, extra_image_topic="/left/image_raw")
+    r = run(exe, "odometry", "--sequence", two, "--json", tmp_path / "o.json")
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "2 image topics" in lines[0] and "/left/image_raw" in lines[0] and "--topic" in lines[0]
+    r = run(exe, "odometry", "--sequence", two, "--topic", "/camera/image_raw", "--json", tmp_path / "o.json")
+    assert r.returncode == 0, r.stderr
+    assert len(json.loads((tmp_path / "o.json").read_text())["frames"]) == 8
+    r = run(exe, "map", "build", "--sequence", data, "--topic", "/camera/image_raw", "--out", tmp_path / "x.map")
+    assert r.returncode == 2 and "not a ROS bag" in r.stderr
+    r = run(exe, "vocab", "train", "--sequence", two, "--topic", "/nope", "--out", tmp_path / "v.voc")
+    assert r.returncode == 1 and "/nope is not a topic" in r.stderr
+
+
+def test_bad_bags(town, tmp_path, tried):
+    exe, data, bags = town
+    raw = bags["mono8"].read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(raw[: len(raw) // 3])
+    tried.rejects("Sequence.open (bag)", "a bag cut to a third", cd.IoError, "truncated bag",
+                  lambda: cd.Sequence.open(str(cut)))
+    r = run(exe, "map", "build", "--sequence", cut, "--out", tmp_path / "x.map")
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "cut.bag" in r.stderr
+    junk = tmp_path / "junk.bag"
+    junk.write_bytes(b"#ROSBAG V2.0\n" + bytes(range(256)) * 8)
+    tried.rejects("Sequence.open (bag)", "the format line then garbage", cd.IoError, "damaged bag",
+                  lambda: cd.Sequence.open(str(junk)))
+    tried.rejects("Sequence.open", "a topic for a folder", ValueError, "for ROS bags",
+                  lambda: cd.Sequence.open(str(data), topic="/camera/image_raw"))
+    two = tmp_path / "two.bag"
+    bag_writer.write_bag(data, two, encoding="mono8", frames=4, extra_image_topic="/left/image_raw")
+    tried.rejects("Sequence.open (bag)", "two image topics, no topic", cd.IoError, "2 image topics",
+                  lambda: cd.Sequence.open(str(two)))
+    left = cd.Sequence.open(str(two), topic="/left/image_raw", pose_topic="none")
+    assert len(left) == 4 and not left.has_poses() and left.intrinsics() is None
+    step = tmp_path / "step.bag"
+    bag_writer.write_bag(data, step, encoding="bgr8", frames=2, step_override=100)
+    seq = cd.Sequence.open(str(step))
+    tried.rejects("Sequence.load_image (bag)", "step 100 for a 320-pixel bgr8 row", cd.IoError, "step 100 is less",
+                  lambda: seq.load_image(0))
