@@ -231,6 +231,11 @@ TEST_CASE("BagSequence refuses damaged, ambiguous and unsupported bags", "[core]
     test::tried("Sequence::Open (bag)", "single flipped bytes", std::to_string(refused) + " refused (IoError), " +
                                                                      std::to_string(accepted) + " opened, no crash");
   }
+  // fuzz_bag finding: rosbag skips an index entry at time 0 and prints an error on stderr.
+  REQUIRE(write_bag(dir + " " + dir + "/zero.bag --zero-record-time --poses none") == 0);
+  CHANGEDET_REJECTS_IO("Sequence::Open (bag)", "a message recorded at time 0", Sequence::Open(dir + "/zero.bag"),
+                       "invalid time 0 s 0 ns");
+  test::fixed("fuzz_bag: an index entry at time 0 made rosbag print an error and skip the message");
   REQUIRE(write_bag(dir + " " + dir + "/noimg.bag --no-images") == 0);
   CHANGEDET_REJECTS_IO("Sequence::Open (bag)", "a bag without image topics", Sequence::Open(dir + "/noimg.bag"),
                        "no image topic");

@@ -142,7 +142,8 @@ def camera_namespace(topic):
 
 def write_bag(seq, out, encoding="mono8", topic=None, camera_info=True, poses="odometry", compression="none",
               frames=None, stamps=None, extra_image_topic=None, images_too=True, step_pad=0, step_override=None,
-              big_endian=False, pose_topic="/odom", short_definitions=False):
+              big_endian=False, pose_topic="/odom", short_definitions=False,
+              zero_record_time=False):
     """Writes the folder `seq` into the bag `out`; returns the image topic. `stamps` (per frame)
     replaces the header stamps (record times stay i + 0.01, in frame order)."""
     if not HAVE_ROSBAG:
@@ -177,7 +178,7 @@ def write_bag(seq, out, encoding="mono8", topic=None, camera_info=True, poses="o
             put(bag, ns + "/camera_info", ci, genpy.Time.from_sec(0.005))
         for i, path in enumerate(images):
             t = float(i) if stamps is None else float(stamps[i])
-            record = genpy.Time.from_sec(i + 0.01)
+            record = genpy.Time(0, 0) if (zero_record_time and i == 0) else genpy.Time.from_sec(i + 0.01)
             if images_too:
                 put(bag, topic, image_message(path, encoding, t, step_pad, step_override, big_endian), record)
             if extra_image_topic:
@@ -248,6 +249,7 @@ def main(argv):
     w.add_argument("--step-pad", type=int, default=0)
     w.add_argument("--step", type=int, help="write this step whatever the data")
     w.add_argument("--big-endian", action="store_true")
+    w.add_argument("--zero-record-time", action="store_true", help="record the first frame at time 0")
     s = sub.add_parser("seeds", help="write the fuzz seeds")
     s.add_argument("out_dir")
     a = ap.parse_args(argv)
@@ -264,7 +266,8 @@ def main(argv):
     topic = write_bag(a.seq, a.out, encoding=a.encoding, topic=a.topic, camera_info=not a.no_camera_info,
                       poses=None if a.poses == "none" else a.poses, compression=a.compression, frames=a.frames,
                       stamps=stamps, extra_image_topic=a.extra_image_topic, images_too=not a.no_images,
-                      step_pad=a.step_pad, step_override=a.step, big_endian=a.big_endian)
+                      step_pad=a.step_pad, step_override=a.step, big_endian=a.big_endian,
+                      zero_record_time=a.zero_record_time)
     print(topic)
     return 0
 
