@@ -33,10 +33,11 @@ runs_of() {
     tasks) echo 500000 ;;
     sequence) echo 20000 ;;
     options) echo 350000 ;;
+    bag) echo 17000 ;;
     *) echo 10000 ;;
   esac
 }
-read -r -a targets <<< "${FUZZ_TARGETS:-map_file map_sections map_load json tasks sequence options}"
+read -r -a targets <<< "${FUZZ_TARGETS:-map_file map_sections map_load json tasks sequence options bag}"
 
 mkdir -p "$BUILD"
 if ! cmake -S . -B "$BUILD" -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_BUILD_TYPE=RelWithDebInfo \
