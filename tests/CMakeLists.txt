@@ -3,6 +3,10 @@
 changedet_add_test(facade SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/cpp/test_facade.cpp
                    MODULES core egomotion motion_prior bolcf sbow evaluation sim image_difference)
 
+# Vocabulary files as their own artefact (#16): encodings, sharing, maps referencing them.
+changedet_add_test(vocabulary_file SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/cpp/test_vocabulary_file.cpp
+                   MODULES core egomotion motion_prior bolcf sbow evaluation sim image_difference)
+
 # The default scorer's quality on a small simulated pair (issue #14), and detect's regions
 # and other-size queries on the same map.
 changedet_add_test(quality SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/cpp/test_quality.cpp

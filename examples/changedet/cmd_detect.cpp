@@ -11,7 +11,7 @@ namespace changedet::cli {
 namespace {
 
 int run(const Args& a) {
-  ChangeDetector det = ChangeDetector::load(a.get("map"));
+  ChangeDetector det = ChangeDetector::load(a.get("map"), a.has("vocabulary") ? a.get("vocabulary") : std::string());
   if (a.has("top")) {
     const int r = a.get_int("top");
     if (r < 1) throw UsageError("--top must be >= 1, got " + std::to_string(r));
@@ -105,9 +105,10 @@ int run(const Args& a) {
 
 const Register reg({"detect",
                     "per-feature change likelihoods of an image against a map; overlay picture",
-                    "--map MAP (--image IMG | --tasks FILE --task N) [--json FILE] [--overlay PNG] [--top R] [--scorer NAME] "
+                    "--map MAP [--vocabulary FILE] (--image IMG | --tasks FILE --task N) [--json FILE] [--overlay PNG] [--top R] [--scorer NAME] "
                     "[--no-prior]",
                     {{"map", "MAP", "map file built by `changedet map build`", "", true},
+                     {"vocabulary", "FILE", "the vocabulary file the map references (default: its file name beside the map)", "", false},
                      {"image", "IMG", "query image", "", false},
                      {"tasks", "FILE", "take the query, exclusion and boxes from this tasks.json ...", "", false},
                      {"task", "N", "... task number N (0-based)", "", false},

@@ -35,10 +35,11 @@ int run(const Args& a) {
 
   std::shared_ptr<const Vocabulary> vocabulary;
   if (a.has("vocabulary") && !a.has("map"))
-    vocabulary = std::make_shared<const Vocabulary>(load_vocabulary_file(a.get("vocabulary"), &opt.bolcf.features));
+    vocabulary = open_vocabulary_file(a.get("vocabulary"), &opt.bolcf.features);
   ChangeDetector det(opt);
   if (a.has("map")) {
-    det = ChangeDetector::load(a.get("map"), custom ? std::optional<ChangeDetectorOptions>(opt) : std::nullopt);
+    det = ChangeDetector::load(a.get("map"), a.has("vocabulary") ? a.get("vocabulary") : std::string(),
+                               custom ? std::optional<ChangeDetectorOptions>(opt) : std::nullopt);
   } else {
     const auto seq = Sequence::Open(dataset);
     if (vocabulary) det.set_vocabulary(vocabulary);
@@ -144,7 +145,7 @@ const Register reg({"evaluate",
                      {"save-map", "MAP", "save the map built from DIR", "", false},
                      kConfigOption,
                      kSetOption,
-                     {"vocabulary", "FILE", "BoLCF vocabulary from `changedet vocab train`", "", false},
+                     {"vocabulary", "FILE", "BoLCF vocabulary from `changedet vocab train` (with --map: the file the map references)", "", false},
                      {"no-prior", "", "build without the motion prior", "", false},
                      {"radius", "M", "a retrieved frame within M metres of the query is correct", "10", false},
                      {"max-tasks", "N", "evaluate the first N tasks only", "", false},

@@ -25,7 +25,7 @@ int run(const Args& a) {
     throw UsageError(e.what());
   }
   MapFileReader map(a.get("map"));
-  const BolcfLocalizer loc = BolcfLocalizer::load(map);
+  const BolcfLocalizer loc = BolcfLocalizer::load(map, a.has("vocabulary") ? a.get("vocabulary") : std::string());
   const std::string path = a.get("image");
   const cv::Mat img = read_image_file(path, cv::IMREAD_COLOR);
   QueryStats st;
@@ -57,8 +57,9 @@ int run(const Args& a) {
 
 const Register reg({"localize",
                     "ranked reference frames with NBNN distances",
-                    "--map MAP --image IMG [--top R] [--json FILE] [--exact] [--exclude-frame N --exclusion E]",
+                    "--map MAP [--vocabulary FILE] --image IMG [--top R] [--json FILE] [--exact] [--exclude-frame N --exclusion E]",
                     {{"map", "MAP", "map file from `changedet map build`", "", true},
+                     {"vocabulary", "FILE", "the vocabulary file the map references (default: its file name beside the map)", "", false},
                      {"image", "IMG", "query image", "", true},
                      {"top", "R", "number of reference frames (SPEC R)", "10", false},
                      {"json", "FILE", "write {\"results\": [{\"frame\", \"distance\"}]} ('-' = stdout)", "", false},

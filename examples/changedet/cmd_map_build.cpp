@@ -15,7 +15,7 @@ int run(const Args& a) {
   // A vocabulary file carries the local-feature settings it was trained with: use them.
   std::shared_ptr<const Vocabulary> vocabulary;
   if (a.has("vocabulary"))
-    vocabulary = std::make_shared<const Vocabulary>(load_vocabulary_file(a.get("vocabulary"), &opt.bolcf.features));
+    vocabulary = open_vocabulary_file(a.get("vocabulary"), &opt.bolcf.features);
   ChangeDetector det(opt);
   if (vocabulary) det.set_vocabulary(vocabulary);
   const auto seq = Sequence::Open(a.get("sequence"));
@@ -54,7 +54,7 @@ const Register reg({"map build",
                     "--sequence DIR --out MAP [--vocabulary FILE] [--config YAML] [--set KEY=VALUE,...] [--no-prior] [--skip-unreadable]",
                     {{"sequence", "DIR", "the map's images (sequence folder, KITTI, Malaga or video)", "", true},
                      {"out", "MAP", "map file to write (atomically)", "", true},
-                     {"vocabulary", "FILE", "BoLCF vocabulary from `changedet vocab train` (else trained on the map)", "", false},
+                     {"vocabulary", "FILE", "BoLCF vocabulary from `changedet vocab train`: the map stores a reference (hash + file name), not the words; keep the file beside the map or pass it with --vocabulary when loading (else trained on the map and stored in it)", "", false},
                      kConfigOption,
                      kSetOption,
                      {"no-prior", "", "build without a motion prior (ablation)", "", false},

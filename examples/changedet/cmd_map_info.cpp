@@ -2,6 +2,7 @@
 #include <iomanip>
 #include <iostream>
 
+#include "changedet/bolcf.hpp"
 #include "changedet/core.hpp"
 #include "cli.hpp"
 
@@ -39,6 +40,29 @@ int run(const Args& a) {
   // Tm the map's motion vocabulary uses (calibrated at build time unless set).
   out["motion_tm"] = meta.contains("motion_tm") ? meta.at("motion_tm").as_number() : 0.0;
   out["parameters"] = meta.contains("parameters") ? meta.at("parameters") : Json::object();
+  // The vocabulary: stored in the map (its words) or referenced (hash + file name; the file's
+  // bytes are separate from `bytes`). A referenced file is located and its hash checked.
+  Json vocab = Json::object();
+  MapVocabularyRef ref;
+  std::string note;
+  if (MapVocabularyRef::read(map, ref)) {
+    vocab["stored"] = "reference";
+    vocab["hash"] = hash_hex(ref.hash);
+    vocab["file_name"] = ref.file_name;
+    vocab["encoding"] = to_string(ref.encoding);
+    vocab["words"] = ref.words;
+    const std::string file = find_map_vocabulary(map, ref, a.has("vocabulary") ? a.get("vocabulary") : std::string());
+    const VocabularyFileRef found = vocabulary_file_ref(file);
+    CHANGEDET_IO_CHECK(found.hash == ref.hash, path << ": built with the vocabulary '" << ref.file_name << "' of hash "
+                                                    << vocab.at("hash").as_string() << ", but " << file << " has hash "
+                                                    << found.hash_hex());
+    vocab["path"] = file;
+    out["vocabulary_bytes"] = found.bytes;
+  } else {
+    vocab["stored"] = map.has_section("bolcf.vocabulary") ? "embedded" : "none";
+    out["vocabulary_bytes"] = 0;  // the words, if any, are counted in `bytes`
+  }
+  out["vocabulary"] = vocab;
 
   if (a.has("json")) {
     out.write_file(a.get("json"));
@@ -46,6 +70,11 @@ int run(const Args& a) {
   }
   std::cout << path << ": changedet map, format " << map.format_version() << ", " << map.file_size()
             << " bytes\n";
+  if (vocab.at("stored").as_string() == "reference")
+    std::cout << "  vocabulary        " << vocab.at("path").as_string() << " (hash " << vocab.at("hash").as_string() << ", "
+              << out.at("vocabulary_bytes").as_int() << " bytes, " << vocab.at("encoding").as_string() << ", not in the map)\n";
+  else
+    std::cout << "  vocabulary        " << vocab.at("stored").as_string() << "\n";
   for (const char* key : {"frames", "keyframes", "motion_words", "vocabulary_words"})
     std::cout << "  " << std::left << std::setw(18) << key << out.at(key).as_int() << "\n";
   if (out.at("motion_tm").as_number() > 0)
@@ -61,8 +90,9 @@ int run(const Args& a) {
 
 const Register reg({"map info",
                     "prints what a map holds (frames, keyframes, words, bytes per part)",
-                    "[--json FILE]",
-                    {{"json", "FILE", "write the summary as JSON ('-' = stdout)", "", false}},
+                    "[--json FILE] [--vocabulary FILE]",
+                    {{"json", "FILE", "write the summary as JSON ('-' = stdout)", "", false},
+                     {"vocabulary", "FILE", "the vocabulary file the map references (default: its file name beside the map)", "", false}},
                     1,
                     {"MAP"},
                     run});

@@ -148,6 +148,31 @@ enum class WordSearch {
   Flann,           ///< 4 randomized FLANN kd-trees over the exemplars (built on first use)
 };
 
+/// How a vocabulary file stores its centroids (section bolcf.vocabulary).
+enum class VocabularyEncoding {
+  Float32,  ///< layout 2: float32 per dimension (4 D bytes a word); memory-mapped in place
+  Uint8,    ///< layout 3 (default of vocabulary files): 8 bits per dimension with a per-word
+            ///< float32 offset and scale (D + 8 bytes a word), decoded once per process
+};
+const char* to_string(VocabularyEncoding e);
+/// "float32" / "uint8"; std::invalid_argument otherwise.
+VocabularyEncoding vocabulary_encoding_from_string(const std::string& s);
+
+/// 64-bit FNV-1a of bytes (continuing from `h`).
+std::uint64_t fnv1a64(const void* data, std::size_t size, std::uint64_t h = 0xcbf29ce484222325ull);
+/// A hash as 16 hex digits.
+std::string hash_hex(std::uint64_t hash);
+
+/// Where a vocabulary came from: the content hash of its file's bolcf.vocabulary section
+/// (FNV-1a 64), the file and its size. hash == 0: not opened from a vocabulary file.
+struct VocabularyFileRef {
+  std::uint64_t hash = 0;
+  std::string path;
+  std::uint64_t bytes = 0;
+  /// The hash as 16 hex digits.
+  std::string hash_hex() const { return changedet::hash_hex(hash); }
+};
+
 /// Hierarchical k-means (SPEC: up to 2^20 words, 20-bit codes).
 struct VocabularyOptions {
   int words = 1 << 20;     ///< maximum number of words (leaves), 2..2^20
@@ -224,8 +249,21 @@ class Vocabulary {
                      std::vector<float>& distances, WordSearch method) const;
 
   /// Serialised bytes (section "bolcf.vocabulary") and back; errors name `context`.
+  /// to_bytes(): float32, lossless (layout 2; layout 1 for a tree read from layout 1, whose
+  /// nodes are not breadth-first); to_bytes(Uint8): layout 3, 8-bit centroids (a tree
+  /// trained or read from layout 2/3 only). from_bytes reads layouts 1-3; with `backing`
+  /// (what owns `data`, e.g. the memory-mapped file) a float32 layout-2 section is used in
+  /// place instead of copied.
   std::vector<std::uint8_t> to_bytes() const;
-  static Vocabulary from_bytes(const std::uint8_t* data, std::size_t size, const std::string& context);
+  std::vector<std::uint8_t> to_bytes(VocabularyEncoding encoding) const;
+  static Vocabulary from_bytes(const std::uint8_t* data, std::size_t size, const std::string& context,
+                               std::shared_ptr<const void> backing = nullptr);
+  /// How it was stored where it was read from (Float32 for a trained one).
+  VocabularyEncoding encoding() const;
+  /// The vocabulary file it was opened from (hash 0 when trained or read from a map).
+  const VocabularyFileRef& file() const;
+  /// Sets file() (load_vocabulary_file / open_vocabulary_file do).
+  void set_file(VocabularyFileRef ref);
   void save(MapFileWriter& map) const;
   static Vocabulary load(const MapFileReader& map);
   /// A stand-alone vocabulary file (a map container holding bolcf.vocabulary).
@@ -244,6 +282,10 @@ using BolcfProgress = std::function<void(const std::string& stage, std::size_t d
 /// Extracts the features of every frame of `seq` (in parallel) and trains a vocabulary.
 /// progress: "vocabulary features" after every frame, "vocabulary" after every node split.
 Vocabulary train_vocabulary(const Sequence& seq, const LocalFeatureExtractor& extractor,
+                            const VocabularyOptions& options = {}, VocabularyStats* stats = nullptr,
+                            const BolcfProgress& progress = {});
+/// The same over several sequences (the descriptor budget shared by their lengths).
+Vocabulary train_vocabulary(const std::vector<const Sequence*>& sequences, const LocalFeatureExtractor& extractor,
                             const VocabularyOptions& options = {}, VocabularyStats* stats = nullptr,
                             const BolcfProgress& progress = {});
 
@@ -384,9 +426,14 @@ class BolcfLocalizer {
   const BolcfIndex& index() const { return index_; }
   BolcfIndex& index() { return index_; }
 
-  /// Sections bolcf.extractor (JSON), bolcf.vocabulary, bolcf.index.
+  /// Sections bolcf.extractor (JSON), bolcf.index, and either bolcf.vocabulary_ref (when the
+  /// vocabulary was opened from a vocabulary file: its hash and file name, not its words)
+  /// or bolcf.vocabulary (the words, e.g. a vocabulary trained on the map).
   void save(MapFileWriter& map) const;
-  static BolcfLocalizer load(const MapFileReader& map);
+  /// A map holding a vocabulary reference needs the file: `vocabulary_file` when given,
+  /// else the stored file name beside the map (see resolve_map_vocabulary). A map holding
+  /// its words ignores `vocabulary_file`.
+  static BolcfLocalizer load(const MapFileReader& map, const std::string& vocabulary_file = "");
 
  private:
   std::unique_ptr<LocalFeatureExtractor> extractor_;
@@ -394,10 +441,45 @@ class BolcfLocalizer {
 };
 
 /// A vocabulary file (`changedet vocab train`): sections bolcf.vocabulary and
-/// bolcf.extractor (the features it was trained on).
-void save_vocabulary_file(const std::string& path, const Vocabulary& vocabulary, const LocalFeatureOptions& features);
-/// Loads a vocabulary file; `features` (optional) receives its extractor options.
+/// bolcf.extractor (the features it was trained on), written atomically. Returns the
+/// content hash maps will reference it by (VocabularyFileRef::hash).
+std::uint64_t save_vocabulary_file(const std::string& path, const Vocabulary& vocabulary,
+                                   const LocalFeatureOptions& features,
+                                   VocabularyEncoding encoding = VocabularyEncoding::Uint8);
+/// Loads a vocabulary file (a private copy; file() set); `features` (optional) receives
+/// its extractor options.
 Vocabulary load_vocabulary_file(const std::string& path, LocalFeatureOptions* features = nullptr);
+/// The same, shared: a process-wide cache keyed by the file (device, inode, size, mtime)
+/// and by content hash (weak pointers), so every map of one vocabulary in a process uses
+/// one copy, and a float32 file is memory-mapped once and used in place. Thread-safe.
+std::shared_ptr<const Vocabulary> open_vocabulary_file(const std::string& path, LocalFeatureOptions* features = nullptr);
+/// Hash, path and size of a vocabulary file without decoding it (checks its CRCs).
+VocabularyFileRef vocabulary_file_ref(const std::string& path);
+
+/// A map's reference to its vocabulary file (section bolcf.vocabulary_ref).
+struct MapVocabularyRef {
+  std::uint64_t hash = 0;
+  std::string file_name;  ///< the vocabulary file's name when the map was built (a hint)
+  std::uint64_t bytes = 0;  ///< its size then
+  int words = 0;
+  int dimension = 0;
+  VocabularyEncoding encoding = VocabularyEncoding::Uint8;
+  static constexpr const char* kSection = "bolcf.vocabulary_ref";
+  std::vector<std::uint8_t> to_bytes() const;
+  static MapVocabularyRef from_bytes(const std::uint8_t* data, std::size_t size, const std::string& context);
+  /// The reference of `map`, if it holds one.
+  static bool read(const MapFileReader& map, MapVocabularyRef& ref);
+};
+
+/// The file a map's vocabulary reference resolves to: `vocabulary_file` when given, else
+/// the stored file name in the map's folder. IoError naming the map, the file and the hash
+/// when it is not found.
+std::string find_map_vocabulary(const MapFileReader& map, const MapVocabularyRef& ref,
+                                const std::string& vocabulary_file);
+/// The vocabulary of a map: its own words (bolcf.vocabulary), or the referenced file
+/// (found as find_map_vocabulary says, opened shared, its hash checked: a mismatch is an
+/// IoError naming both files and both hashes).
+std::shared_ptr<const Vocabulary> load_map_vocabulary(const MapFileReader& map, const std::string& vocabulary_file = "");
 
 /// The localization part of `changedet map build`: builds a BolcfLocalizer over `seq`
 /// and adds its sections (bolcf.extractor, bolcf.vocabulary, bolcf.index) to `map`.

@@ -47,8 +47,8 @@ def _wrap_detector():
         save(self, str(path))
         self.path = str(path)
 
-    def load_keeping_path(path):
-        d = load(str(path))
+    def load_keeping_path(path, vocabulary=None):
+        d = load(str(path), None if vocabulary is None else str(vocabulary))
         d.path = str(path)
         return d
 

@@ -180,7 +180,35 @@ CHANGEDET_PYTHON_BINDINGS(10, bolcf) {
           py::arg("descriptors"), py::arg("options") = VocabularyOptions{},
           "Trains on (N, D) float32 descriptors; returns (vocabulary, stats).")
       .def_static("load_file", [](const std::string& p) { return std::make_shared<Vocabulary>(load_vocabulary_file(p)); },
-                  py::arg("path"))
+                  py::arg("path"), "A private copy of a vocabulary file's words.")
+      .def_static(
+          "open_file",
+          [](const std::string& p) {
+            std::shared_ptr<const Vocabulary> v;
+            {
+              py::gil_scoped_release release;
+              v = open_vocabulary_file(p);
+            }
+            return std::const_pointer_cast<Vocabulary>(v);
+          },
+          py::arg("path"),
+          "A vocabulary file shared by every map of the process that uses it (cached by file and content hash; "
+          "float32 files memory-mapped in place).")
+      .def(
+          "save_vocabulary_file",
+          [](const Vocabulary& v, const std::string& path, const LocalFeatureOptions& features, const std::string& encoding) {
+            const VocabularyEncoding e = vocabulary_encoding_from_string(encoding);
+            py::gil_scoped_release release;
+            return hash_hex(save_vocabulary_file(path, v, features, e));
+          },
+          py::arg("path"), py::arg("features") = LocalFeatureOptions{}, py::arg("encoding") = "uint8",
+          "Writes a vocabulary file (what `changedet vocab train` writes: words + the features they were trained on; "
+          "encoding 'uint8' or 'float32'); returns its content hash (16 hex digits), what maps built with it reference.")
+      .def_property_readonly("hash", [](const Vocabulary& v) { return v.file().hash ? v.file().hash_hex() : std::string(); },
+                             "Content hash of the vocabulary file it was opened from ('' when not from a file).")
+      .def_property_readonly("file_path", [](const Vocabulary& v) { return v.file().path; })
+      .def_property_readonly("file_bytes", [](const Vocabulary& v) { return v.file().bytes; })
+      .def_property_readonly("encoding", [](const Vocabulary& v) { return std::string(to_string(v.encoding())); })
       .def("save_file", &Vocabulary::save_file, py::arg("path"), "Writes a file holding only bolcf.vocabulary.")
       .def("__len__", &Vocabulary::size)
       .def_property_readonly("size", &Vocabulary::size)
@@ -328,12 +356,14 @@ CHANGEDET_PYTHON_BINDINGS(10, bolcf) {
           py::arg("path"), "Writes a map file with sections bolcf.vocabulary and bolcf.index.")
       .def_static(
           "load",
-          [](const std::string& path) {
+          [](const std::string& path, const std::string& vocabulary) {
             MapFileReader r(path);
-            auto v = std::make_shared<const Vocabulary>(Vocabulary::load(r));
+            auto v = load_map_vocabulary(r, vocabulary);
             return std::make_shared<BolcfIndex>(BolcfIndex::load(r, v));
           },
-          py::arg("path"), "Reads bolcf.vocabulary and bolcf.index from a map file.")
+          py::arg("path"), py::arg("vocabulary") = "",
+          "Reads bolcf.index and the map's vocabulary (its bolcf.vocabulary, or the file its bolcf.vocabulary_ref "
+          "names: `vocabulary`, else beside the map) from a map file.")
       .def_static("recall", &BolcfIndex::recall, py::arg("reference"), py::arg("result"),
                   "Share of the reference top-R found in result.");
 
@@ -403,9 +433,9 @@ CHANGEDET_PYTHON_BINDINGS(10, bolcf) {
           py::arg("path"))
       .def_static(
           "load",
-          [](const std::string& path) {
+          [](const std::string& path, const std::string& vocabulary) {
             MapFileReader r(path);
-            return std::make_shared<BolcfLocalizer>(BolcfLocalizer::load(r));
+            return std::make_shared<BolcfLocalizer>(BolcfLocalizer::load(r, vocabulary));
           },
-          py::arg("path"));
+          py::arg("path"), py::arg("vocabulary") = "");
 }

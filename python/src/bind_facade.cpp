@@ -195,11 +195,14 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def("save", &ChangeDetector::save, py::arg("path"), py::call_guard<py::gil_scoped_release>())
       .def_static(
           "load",
-          [](const std::string& path) {
+          [](const std::string& path, const std::optional<std::string>& vocabulary) {
             py::gil_scoped_release release;
-            return ChangeDetector::load(path);
+            return ChangeDetector::load(path, vocabulary.value_or(std::string()));
           },
-          py::arg("path"))
+          py::arg("path"), py::arg("vocabulary") = py::none(),
+          "Opens a map file. A map built with a vocabulary file references it (content hash + file name): give "
+          "`vocabulary` (a path), else it is looked up beside the map; a different file raises IoError naming both "
+          "hashes.")
       .def("has_map", &ChangeDetector::has_map)
       .def("__len__", &ChangeDetector::size)
       .def_property_readonly(

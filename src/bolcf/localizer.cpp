@@ -2,7 +2,10 @@
 // a sequence, config files, and the map sections bolcf.*.
 #include <atomic>
 #include <chrono>
+#include <algorithm>
 #include <mutex>
+
+#include <sys/stat.h>
 
 #include <opencv2/core/persistence.hpp>
 
@@ -128,21 +131,45 @@ Json BolcfOptions::to_json() const {
 
 Vocabulary train_vocabulary(const Sequence& seq, const LocalFeatureExtractor& extractor, const VocabularyOptions& options,
                             VocabularyStats* stats, const BolcfProgress& progress) {
+  return train_vocabulary(std::vector<const Sequence*>{&seq}, extractor, options, stats, progress);
+}
+
+Vocabulary train_vocabulary(const std::vector<const Sequence*>& seqs, const LocalFeatureExtractor& extractor,
+                            const VocabularyOptions& options, VocabularyStats* stats, const BolcfProgress& progress) {
   options.check();
-  CHANGEDET_CHECK(!seq.empty(), "train_vocabulary: the sequence " << seq.path() << " has no frames");
+  CHANGEDET_CHECK(!seqs.empty(), "train_vocabulary: no sequences");
+  std::size_t total = 0;
+  for (const Sequence* seq : seqs) {
+    CHANGEDET_CHECK(seq != nullptr, "train_vocabulary: null sequence");
+    CHANGEDET_CHECK(!seq->empty(), "train_vocabulary: the sequence " << seq->path() << " has no frames");
+    total += seq->size();
+  }
   // One image tells how many descriptors a frame gives.
-  const LocalFeatures first = extractor.extract(seq.load_image(0));
-  CHANGEDET_RUNTIME(first.size() > 0, "train_vocabulary: the extractor gave no descriptors for " << seq.path());
-  const auto frames = spread_frames(seq.size(), std::max<std::size_t>(1, options.max_train_descriptors / first.size()));
-  std::vector<cv::Mat> desc(frames.size());
+  const LocalFeatures first = extractor.extract(seqs[0]->load_image(0));
+  CHANGEDET_RUNTIME(first.size() > 0, "train_vocabulary: the extractor gave no descriptors for " << seqs[0]->path());
+  const std::size_t budget = std::max<std::size_t>(1, options.max_train_descriptors / first.size());
+  // Frames evenly spread over each sequence, the budget shared in proportion to their lengths.
+  std::vector<std::vector<std::size_t>> frames(seqs.size());
+  std::size_t all_frames = 0;
+  for (std::size_t s = 0; s < seqs.size(); ++s) {
+    const std::size_t share = std::max<std::size_t>(1, budget * seqs[s]->size() / total);
+    frames[s] = spread_frames(seqs[s]->size(), share);
+    all_frames += frames[s].size();
+  }
+  std::vector<cv::Mat> desc;
   std::mutex mutex;
   std::size_t extracted = 0;
-  for_frames(seq, frames, [&](std::size_t k, const cv::Mat& img) {
-    desc[k] = extractor.extract(img).descriptors;
-    if (!progress) return;
-    std::lock_guard<std::mutex> lock(mutex);
-    progress("vocabulary features", ++extracted, frames.size());
-  });
+  for (std::size_t s = 0; s < seqs.size(); ++s) {
+    std::vector<cv::Mat> d(frames[s].size());
+    for_frames(*seqs[s], frames[s], [&](std::size_t k, const cv::Mat& img) {
+      d[k] = extractor.extract(img).descriptors;
+      if (!progress) return;
+      std::lock_guard<std::mutex> lock(mutex);
+      progress("vocabulary features", ++extracted, all_frames);
+    });
+    for (auto& m : d)
+      if (!m.empty()) desc.push_back(std::move(m));
+  }
   cv::Mat all;
   cv::vconcat(desc, all);
   std::function<void(std::size_t, std::size_t)> on_split;
@@ -205,51 +232,216 @@ std::vector<QueryResult> BolcfLocalizer::localize(const cv::Mat& image, const Qu
   return index_.query(f.descriptors, options, stats);
 }
 
-void BolcfLocalizer::save(MapFileWriter& map) const {
-  const std::string text = extractor_->options().to_json().dump();
-  map.add_section("bolcf.extractor", std::vector<std::uint8_t>(text.begin(), text.end()));
-  index_.vocabulary().save(map);
-  index_.save(map);
-}
+namespace {
 
-BolcfLocalizer BolcfLocalizer::load(const MapFileReader& map) {
+LocalFeatureOptions read_extractor_options(const MapFileReader& map) {
   CHANGEDET_IO_CHECK(map.has_section("bolcf.extractor"), map.path() << ": no section 'bolcf.extractor'");
   const auto v = map.view("bolcf.extractor");
   const std::string ctx = map.path() + ": section 'bolcf.extractor'";
-  LocalFeatureOptions fo;
   try {
-    fo = LocalFeatureOptions::from_json(Json::parse(std::string(reinterpret_cast<const char*>(v.data), v.size), ctx));
+    return LocalFeatureOptions::from_json(Json::parse(std::string(reinterpret_cast<const char*>(v.data), v.size), ctx));
   } catch (const std::invalid_argument& e) {
     CHANGEDET_IO_CHECK(false, ctx << ": " << e.what());
   }
-  auto vocab = std::make_shared<const Vocabulary>(Vocabulary::load(map));
+  return {};
+}
+
+std::string file_name_of(const std::string& path) {
+  const auto slash = path.find_last_of('/');
+  return slash == std::string::npos ? path : path.substr(slash + 1);
+}
+
+std::string folder_of(const std::string& path) {
+  const auto slash = path.find_last_of('/');
+  return slash == std::string::npos ? std::string(".") : (slash == 0 ? std::string("/") : path.substr(0, slash));
+}
+
+// The ref of an open vocabulary file: the FNV-1a 64 of its (CRC-checked) vocabulary section.
+VocabularyFileRef ref_of(const MapFileReader& r) {
+  CHANGEDET_IO_CHECK(r.has_section("bolcf.vocabulary"),
+                     r.path() << ": no section 'bolcf.vocabulary' (not a vocabulary file from `changedet vocab train`)");
+  const auto view = r.view("bolcf.vocabulary");
+  VocabularyFileRef ref;
+  ref.hash = fnv1a64(view.data, view.size);
+  ref.path = r.path();
+  ref.bytes = r.file_size();
+  return ref;
+}
+
+// Process-wide cache of open vocabulary files by content hash (weak: a vocabulary lives as
+// long as a map or caller holds it). Files are always hashed (a file rewritten in place
+// keeps its inode and may keep its size and mtime), so the cache saves the decoding and the
+// memory, never the check.
+struct VocabularyCache {
+  struct Entry {
+    std::uint64_t hash = 0;
+    std::weak_ptr<const Vocabulary> vocabulary;
+  };
+  std::mutex mutex;
+  std::vector<Entry> entries;
+  static VocabularyCache& get() {
+    static VocabularyCache c;
+    return c;
+  }
+  std::shared_ptr<const Vocabulary> find(std::uint64_t hash) {
+    for (const auto& e : entries)
+      if (e.hash == hash)
+        if (auto v = e.vocabulary.lock()) return v;
+    return nullptr;
+  }
+};
+
+}  // namespace
+
+void BolcfLocalizer::save(MapFileWriter& map) const {
+  const std::string text = extractor_->options().to_json().dump();
+  map.add_section("bolcf.extractor", std::vector<std::uint8_t>(text.begin(), text.end()));
+  const Vocabulary& v = index_.vocabulary();
+  if (v.file().hash != 0) {
+    MapVocabularyRef ref;
+    ref.hash = v.file().hash;
+    ref.file_name = file_name_of(v.file().path);
+    ref.bytes = v.file().bytes;
+    ref.words = v.size();
+    ref.dimension = v.dimension();
+    ref.encoding = v.encoding();
+    map.add_section(MapVocabularyRef::kSection, ref.to_bytes());
+  } else {
+    v.save(map);
+  }
+  index_.save(map);
+}
+
+BolcfLocalizer BolcfLocalizer::load(const MapFileReader& map, const std::string& vocabulary_file) {
+  const LocalFeatureOptions fo = read_extractor_options(map);
+  auto vocab = load_map_vocabulary(map, vocabulary_file);
   BolcfLocalizer loc(LocalFeatureExtractor::Create(fo), vocab);
   loc.index_ = BolcfIndex::load(map, vocab);
   return loc;
 }
 
-void save_vocabulary_file(const std::string& path, const Vocabulary& vocabulary, const LocalFeatureOptions& features) {
+std::uint64_t save_vocabulary_file(const std::string& path, const Vocabulary& vocabulary,
+                                   const LocalFeatureOptions& features, VocabularyEncoding encoding) {
+  CHANGEDET_CHECK(!vocabulary.empty(), "save_vocabulary_file: the vocabulary is empty");
   MapFileWriter w;
   const std::string text = features.to_json().dump();
   w.add_section("bolcf.extractor", std::vector<std::uint8_t>(text.begin(), text.end()));
-  vocabulary.save(w);
+  std::vector<std::uint8_t> bytes = vocabulary.to_bytes(encoding);
+  const std::uint64_t hash = fnv1a64(bytes.data(), bytes.size());
+  w.add_section("bolcf.vocabulary", std::move(bytes));
   w.write(path);
+  return hash;
 }
 
 Vocabulary load_vocabulary_file(const std::string& path, LocalFeatureOptions* features) {
   MapFileReader r(path);
-  Vocabulary v = Vocabulary::load(r);
-  if (features) {
-    CHANGEDET_IO_CHECK(r.has_section("bolcf.extractor"), path << ": no section 'bolcf.extractor'");
-    const auto view = r.view("bolcf.extractor");
-    const std::string ctx = path + ": section 'bolcf.extractor'";
-    try {
-      *features =
-          LocalFeatureOptions::from_json(Json::parse(std::string(reinterpret_cast<const char*>(view.data), view.size), ctx));
-    } catch (const std::invalid_argument& e) {
-      CHANGEDET_IO_CHECK(false, ctx << ": " << e.what());
-    }
+  const VocabularyFileRef ref = ref_of(r);
+  const auto view = r.view("bolcf.vocabulary");
+  Vocabulary v = Vocabulary::from_bytes(view.data, view.size, path + ": section 'bolcf.vocabulary'");
+  v.set_file(ref);
+  if (features) *features = read_extractor_options(r);
+  return v;
+}
+
+VocabularyFileRef vocabulary_file_ref(const std::string& path) {
+  MapFileReader r(path);
+  return ref_of(r);
+}
+
+std::shared_ptr<const Vocabulary> open_vocabulary_file(const std::string& path, LocalFeatureOptions* features) {
+  VocabularyCache& cache = VocabularyCache::get();
+  auto reader = std::make_shared<const MapFileReader>(path);  // IoError naming the file when unreadable
+  const VocabularyFileRef ref = ref_of(*reader);
+  const LocalFeatureOptions f = read_extractor_options(*reader);
+  if (features) *features = f;
+  {
+    std::lock_guard<std::mutex> lock(cache.mutex);
+    if (auto v = cache.find(ref.hash)) return v;
   }
+  const auto view = reader->view("bolcf.vocabulary");
+  auto v = std::make_shared<Vocabulary>(
+      Vocabulary::from_bytes(view.data, view.size, path + ": section 'bolcf.vocabulary'", reader));
+  v->set_file(ref);
+  std::lock_guard<std::mutex> lock(cache.mutex);
+  if (auto other = cache.find(ref.hash)) return other;  // another thread opened it meanwhile
+  cache.entries.erase(std::remove_if(cache.entries.begin(), cache.entries.end(),
+                                     [](const VocabularyCache::Entry& e) { return e.vocabulary.expired(); }),
+                      cache.entries.end());
+  cache.entries.push_back({ref.hash, v});
+  return v;
+}
+
+std::vector<std::uint8_t> MapVocabularyRef::to_bytes() const {
+  ByteWriter w;
+  w.put_u32(1);  // layout
+  w.put_u64(hash);
+  w.put_u64(bytes);
+  w.put_i32(words);
+  w.put_i32(dimension);
+  w.put_u8(encoding == VocabularyEncoding::Uint8 ? 1 : 0);
+  w.put_string(file_name);
+  return w.take();
+}
+
+MapVocabularyRef MapVocabularyRef::from_bytes(const std::uint8_t* data, std::size_t size, const std::string& context) {
+  ByteReader r(data, size, context);
+  const std::uint32_t layout = r.get_u32();
+  CHANGEDET_IO_CHECK(layout == 1, context << ": vocabulary reference layout " << layout << " (1 expected)");
+  MapVocabularyRef ref;
+  ref.hash = r.get_u64();
+  ref.bytes = r.get_u64();
+  ref.words = r.get_i32();
+  ref.dimension = r.get_i32();
+  const std::uint8_t enc = r.get_u8();
+  CHANGEDET_IO_CHECK(enc <= 1, context << ": vocabulary encoding " << int(enc));
+  ref.encoding = enc == 1 ? VocabularyEncoding::Uint8 : VocabularyEncoding::Float32;
+  ref.file_name = r.get_string();
+  r.expect_end();
+  CHANGEDET_IO_CHECK(ref.words >= 1 && ref.words <= Vocabulary::kMaxWords && ref.dimension >= 1 && ref.dimension <= 65536,
+                     context << ": " << ref.words << " words of dimension " << ref.dimension);
+  // A file name (a hint looked up beside the map), never a path.
+  CHANGEDET_IO_CHECK(!ref.file_name.empty() && ref.file_name.size() <= 255 && ref.file_name != "." &&
+                         ref.file_name != ".." && ref.file_name.find('/') == std::string::npos &&
+                         ref.file_name.find('\0') == std::string::npos,
+                     context << ": vocabulary file name '" << ref.file_name << "' is not a plain file name");
+  return ref;
+}
+
+bool MapVocabularyRef::read(const MapFileReader& map, MapVocabularyRef& ref) {
+  if (!map.has_section(kSection)) return false;
+  const auto v = map.view(kSection);
+  ref = from_bytes(v.data, v.size, map.path() + ": section '" + kSection + "'");
+  return true;
+}
+
+std::string find_map_vocabulary(const MapFileReader& map, const MapVocabularyRef& ref, const std::string& vocabulary_file) {
+  if (!vocabulary_file.empty()) return vocabulary_file;
+  const std::string beside = folder_of(map.path()) + "/" + ref.file_name;
+  struct stat st {};
+  CHANGEDET_IO_CHECK(::stat(beside.c_str(), &st) == 0,
+                     map.path() << ": the map references the vocabulary file '" << ref.file_name << "' (hash "
+                                << hash_hex(ref.hash) << ", " << ref.words
+                                << " words), not found beside the map at " << beside
+                                << "; give it with --vocabulary FILE (Python: ChangeDetector.load(path, vocabulary=FILE))");
+  return beside;
+}
+
+std::shared_ptr<const Vocabulary> load_map_vocabulary(const MapFileReader& map, const std::string& vocabulary_file) {
+  MapVocabularyRef ref;
+  if (!MapVocabularyRef::read(map, ref)) {
+    CHANGEDET_IO_CHECK(map.has_section("bolcf.vocabulary"),
+                       map.path() << ": no section 'bolcf.vocabulary' or '" << MapVocabularyRef::kSection << "'");
+    return std::make_shared<const Vocabulary>(Vocabulary::load(map));
+  }
+  const std::string path = find_map_vocabulary(map, ref, vocabulary_file);
+  auto v = open_vocabulary_file(path);
+  CHANGEDET_IO_CHECK(v->file().hash == ref.hash,
+                     map.path() << ": built with the vocabulary '" << ref.file_name << "' of hash "
+                                << hash_hex(ref.hash) << ", but " << path << " has hash "
+                                << v->file().hash_hex() << " (" << v->size()
+                                << " words): another vocabulary; give the one the map was built with, or rebuild the map "
+                                   "with `changedet map build --vocabulary "
+                                << path << "`");
   return v;
 }
 
@@ -260,7 +452,7 @@ BolcfBuildStats build_bolcf_map(const Sequence& seq, const BolcfOptions& options
   std::string note;
   if (!vocabulary_file.empty()) {
     LocalFeatureOptions f;
-    vocab = std::make_shared<const Vocabulary>(load_vocabulary_file(vocabulary_file, &f));
+    vocab = open_vocabulary_file(vocabulary_file, &f);
     if (f.to_json().dump() != opts.features.to_json().dump())
       note = "features of the vocabulary file " + vocabulary_file + " are used: " + f.to_json().dump();
     else

@@ -7,6 +7,7 @@
 #include <limits>
 #include <mutex>
 #include <numeric>
+#include <cstring>
 
 #include <flann/flann.hpp>
 #include <opencv2/core/hal/hal.hpp>
@@ -28,24 +29,81 @@ struct Vocabulary::Impl {
   struct Node {
     std::int32_t first_child = -1;
     std::int32_t num_children = 0;
-    std::int32_t word = -1;
+    std::int32_t word = -1;  // leaves: the word (row of exemplars)
+    std::int32_t row = -1;   // inner nodes: row of `inner`
   };
   int dim = 0;
   std::vector<Node> nodes;
-  cv::Mat centroids;  // nodes x D (root row unused: zeros)
-  cv::Mat exemplars;  // words x D
+  cv::Mat inner;      // inner nodes x D, in node order (a one-word vocabulary: empty)
+  cv::Mat exemplars;  // words x D, in node order of the leaves
+  // Keeps the memory-mapped file alive when `inner`/`exemplars` view it (float files).
+  std::shared_ptr<const void> backing;
+  VocabularyEncoding encoding = VocabularyEncoding::Float32;
+  std::uint32_t layout = 0;  // the layout it was read from (0: trained)
+  VocabularyFileRef file;  // hash 0: not opened from a vocabulary file
   mutable std::once_flag flann_once;
   mutable std::unique_ptr<flann::Index<flann::L2<float>>> flann;
   mutable std::once_flag bound_once;
   mutable BoundProjection bound;
 
-  void finish() {
-    int words = 0;
-    for (auto& n : nodes)
-      if (n.num_children == 0) n.word = words++;
+  const float* vec(std::size_t node) const {
+    const Node& n = nodes[node];
+    return n.word >= 0 ? exemplars.ptr<float>(n.word) : inner.ptr<float>(n.row);
+  }
+  // Numbers words and inner rows in node order. Returns the counts.
+  void number(int& words, int& inner_rows) {
+    words = 0;
+    inner_rows = 0;
+    for (auto& n : nodes) {
+      n.word = n.num_children == 0 ? words++ : -1;
+      n.row = n.num_children == 0 ? -1 : inner_rows++;
+    }
+  }
+  // From one centroid row per node (root row unused when it has children).
+  void finish(const cv::Mat& rows) {
+    int words = 0, inner_rows = 0;
+    number(words, inner_rows);
     exemplars.create(words, dim, CV_32F);
-    for (std::size_t i = 0; i < nodes.size(); ++i)
-      if (nodes[i].word >= 0) centroids.row(static_cast<int>(i)).copyTo(exemplars.row(nodes[i].word));
+    inner.create(inner_rows, dim, CV_32F);
+    for (std::size_t i = 0; i < nodes.size(); ++i) {
+      const int r = static_cast<int>(i);
+      if (nodes[i].word >= 0) rows.row(r).copyTo(exemplars.row(nodes[i].word));
+      else rows.row(r).copyTo(inner.row(nodes[i].row));
+    }
+  }
+  // Breadth-first order: node 0 the root, each node's children consecutive and in the
+  // order of their parents, so first_child is the running sum of the children counts
+  // (what layouts 2 and 3 store instead of it).
+  bool breadth_first() const {
+    std::int64_t next = 1;
+    for (const auto& n : nodes) {
+      if (n.num_children == 0) continue;
+      if (n.first_child != next) return false;
+      next += n.num_children;
+    }
+    return next == static_cast<std::int64_t>(nodes.size());
+  }
+  // Renumbers the nodes breadth-first (children keep their order); `rows` follows.
+  void make_breadth_first(std::vector<cv::Mat>& rows) {
+    std::vector<std::int32_t> order{0};
+    order.reserve(nodes.size());
+    for (std::size_t k = 0; k < order.size(); ++k) {
+      const Node& n = nodes[order[k]];
+      for (std::int32_t c = n.first_child; c < n.first_child + n.num_children; ++c) order.push_back(c);
+    }
+    std::vector<Node> nn(order.size());
+    std::vector<cv::Mat> nr(order.size());
+    std::int32_t next = 1;
+    for (std::size_t k = 0; k < order.size(); ++k) {
+      nn[k].num_children = nodes[order[k]].num_children;
+      if (nn[k].num_children > 0) {
+        nn[k].first_child = next;
+        next += nn[k].num_children;
+      }
+      nr[k] = rows[order[k]];
+    }
+    nodes = std::move(nn);
+    rows = std::move(nr);
   }
   std::uint32_t encode(const float* d) const {
     std::size_t node = 0;
@@ -54,7 +112,7 @@ struct Vocabulary::Impl {
       int best = c0;
       float bd = std::numeric_limits<float>::max();
       for (int c = c0; c < c0 + nodes[node].num_children; ++c) {
-        const float dd = cv::hal::normL2Sqr_(d, centroids.ptr<float>(c), dim);
+        const float dd = cv::hal::normL2Sqr_(d, vec(static_cast<std::size_t>(c)), dim);
         if (dd < bd) bd = dd, best = c;
       }
       node = static_cast<std::size_t>(best);
@@ -90,7 +148,7 @@ struct Vocabulary::Impl {
       }
     };
     if (nodes[0].num_children == 0) {  // a one-word vocabulary
-      add_word(cv::hal::normL2Sqr_(q, centroids.ptr<float>(0), dim), nodes[0].word);
+      add_word(cv::hal::normL2Sqr_(q, vec(0), dim), nodes[0].word);
     }
     std::int32_t node = 0;
     for (;;) {
@@ -99,7 +157,7 @@ struct Vocabulary::Impl {
         std::int32_t next = -1;
         float next_d = std::numeric_limits<float>::max();
         for (std::int32_t c = n.first_child; c < n.first_child + n.num_children; ++c) {
-          const float d = cv::hal::normL2Sqr_(q, centroids.ptr<float>(c), dim);
+          const float d = cv::hal::normL2Sqr_(q, vec(static_cast<std::size_t>(c)), dim);
           if (nodes[c].num_children == 0) {
             add_word(d, nodes[c].word);
           } else if (next < 0 || d < next_d) {
@@ -318,8 +376,10 @@ Vocabulary Vocabulary::train(const cv::Mat& descriptors, const VocabularyOptions
     level = std::move(next);
     ++depth;
   }
-  cv::vconcat(rows, im.centroids);
-  im.finish();
+  im.make_breadth_first(rows);
+  cv::Mat all_rows;
+  cv::vconcat(rows, all_rows);
+  im.finish(all_rows);
   if (stats) {
     stats->descriptors = static_cast<std::size_t>(data.rows);
     stats->words = v.size();
@@ -421,52 +481,221 @@ void Vocabulary::nearest_words(const cv::Mat& queries, int k, int checks, std::v
   }
 }
 
-std::vector<std::uint8_t> Vocabulary::to_bytes() const {
-  ByteWriter w;
-  w.put_u32(1);  // layout version
-  w.put_i32(impl_->dim);
-  w.put_u64(impl_->nodes.size());
-  for (const auto& n : impl_->nodes) {
-    w.put_i32(n.first_child);
-    w.put_i32(n.num_children);
+const char* to_string(VocabularyEncoding e) { return e == VocabularyEncoding::Uint8 ? "uint8" : "float32"; }
+
+VocabularyEncoding vocabulary_encoding_from_string(const std::string& s) {
+  if (s == "uint8") return VocabularyEncoding::Uint8;
+  if (s == "float32") return VocabularyEncoding::Float32;
+  CHANGEDET_CHECK(false, "vocabulary encoding '" << s << "' (uint8 or float32 expected)");
+  return VocabularyEncoding::Uint8;
+}
+
+std::uint64_t fnv1a64(const void* data, std::size_t size, std::uint64_t h) {
+  const auto* p = static_cast<const std::uint8_t*>(data);
+  for (std::size_t i = 0; i < size; ++i) {
+    h ^= p[i];
+    h *= 0x100000001b3ull;
   }
-  w.put_mat(impl_->centroids);
+  return h;
+}
+
+std::string hash_hex(std::uint64_t hash) {
+  static const char* digits = "0123456789abcdef";
+  std::string s(16, '0');
+  for (int i = 0; i < 16; ++i) s[15 - i] = digits[(hash >> (4 * i)) & 15];
+  return s;
+}
+
+VocabularyEncoding Vocabulary::encoding() const { return impl_->encoding; }
+const VocabularyFileRef& Vocabulary::file() const { return impl_->file; }
+void Vocabulary::set_file(VocabularyFileRef ref) { impl_->file = std::move(ref); }
+
+namespace {
+
+constexpr std::uint32_t kLayoutNodes = 1;    // per node i32 first child + i32 children, all centroids float
+constexpr std::uint32_t kLayoutFloat = 2;    // breadth-first u16 children, inner then word rows float
+constexpr std::uint32_t kLayoutUint8 = 3;    // the same with 8-bit rows, per-row f32 offset and scale
+constexpr int kMaxBranching = 65535;
+
+void pad4(ByteWriter& w) {
+  while (w.size() % 4 != 0) w.put_u8(0);
+}
+
+// 8-bit code of each value of row `src` (D floats): value ≈ offset + scale * code.
+void quantize_row(const float* src, int dim, std::uint8_t* codes, float& offset, float& scale) {
+  float lo = src[0], hi = src[0];
+  for (int d = 1; d < dim; ++d) lo = std::min(lo, src[d]), hi = std::max(hi, src[d]);
+  offset = lo;
+  scale = (hi - lo) / 255.f;
+  for (int d = 0; d < dim; ++d) {
+    const float q = scale > 0 ? (src[d] - lo) / scale : 0.f;
+    codes[d] = static_cast<std::uint8_t>(std::min(255.f, std::max(0.f, std::round(q))));
+  }
+}
+
+}  // namespace
+
+std::vector<std::uint8_t> Vocabulary::to_bytes() const { return to_bytes(VocabularyEncoding::Float32); }
+
+std::vector<std::uint8_t> Vocabulary::to_bytes(VocabularyEncoding encoding) const {
+  const Impl& im = *impl_;
+  ByteWriter w;
+  if (im.layout == kLayoutNodes || !im.breadth_first()) {
+    // A tree read from layout 1: word numbers follow its node order, so it keeps layout 1.
+    CHANGEDET_CHECK(encoding == VocabularyEncoding::Float32,
+                    "Vocabulary::to_bytes: an 8-bit encoding needs a vocabulary trained (or read from a layout 2/3 "
+                    "file) by this version; re-train it with `changedet vocab train`");
+    w.put_u32(kLayoutNodes);
+    w.put_i32(im.dim);
+    w.put_u64(im.nodes.size());
+    for (const auto& n : im.nodes) {
+      w.put_i32(n.first_child);
+      w.put_i32(n.num_children);
+    }
+    cv::Mat rows(static_cast<int>(im.nodes.size()), im.dim, CV_32F);
+    for (std::size_t i = 0; i < im.nodes.size(); ++i)
+      std::memcpy(rows.ptr<float>(static_cast<int>(i)), im.vec(i), sizeof(float) * im.dim);
+    w.put_mat(rows);
+    return w.take();
+  }
+  w.put_u32(encoding == VocabularyEncoding::Uint8 ? kLayoutUint8 : kLayoutFloat);
+  w.put_i32(im.dim);
+  w.put_u64(im.nodes.size());
+  for (const auto& n : im.nodes) {
+    CHANGEDET_CHECK(n.num_children <= kMaxBranching, "Vocabulary::to_bytes: a node has " << n.num_children << " children");
+    w.put(static_cast<std::uint16_t>(n.num_children));
+  }
+  pad4(w);
+  const cv::Mat* parts[2] = {&im.inner, &im.exemplars};
+  if (encoding == VocabularyEncoding::Float32) {
+    for (const cv::Mat* m : parts)
+      for (int r = 0; r < m->rows; ++r)
+        for (int d = 0; d < im.dim; ++d) w.put_f32(m->ptr<float>(r)[d]);
+    return w.take();
+  }
+  std::vector<std::uint8_t> codes(static_cast<std::size_t>(im.dim));
+  std::vector<std::uint8_t> all_codes;
+  all_codes.reserve(im.nodes.size() * static_cast<std::size_t>(im.dim));
+  for (const cv::Mat* m : parts)
+    for (int r = 0; r < m->rows; ++r) {
+      float offset = 0, scale = 0;
+      quantize_row(m->ptr<float>(r), im.dim, codes.data(), offset, scale);
+      w.put_f32(offset);
+      w.put_f32(scale);
+      all_codes.insert(all_codes.end(), codes.begin(), codes.end());
+    }
+  w.put_bytes(all_codes.data(), all_codes.size());
   return w.take();
 }
 
-Vocabulary Vocabulary::from_bytes(const std::uint8_t* data, std::size_t size, const std::string& context) {
+Vocabulary Vocabulary::from_bytes(const std::uint8_t* data, std::size_t size, const std::string& context,
+                                  std::shared_ptr<const void> backing) {
   ByteReader r(data, size, context);
   const std::uint32_t version = r.get_u32();
-  CHANGEDET_IO_CHECK(version == 1, context << ": vocabulary layout version " << version << " (1 expected)");
+  CHANGEDET_IO_CHECK(version >= kLayoutNodes && version <= kLayoutUint8,
+                     context << ": vocabulary layout version " << version << " (1, 2 or 3 expected; a newer changedet "
+                             << "wrote it, or the section is corrupt)");
   Vocabulary v;
   Impl& im = *v.impl_;
+  im.layout = version;
   im.dim = r.get_i32();
   CHANGEDET_IO_CHECK(im.dim >= 1 && im.dim <= 65536, context << ": descriptor dimension " << im.dim);
-  const std::size_t n = r.get_count(8, "nodes");
+  if (version == kLayoutNodes) {
+    const std::size_t n = r.get_count(8, "nodes");
+    CHANGEDET_IO_CHECK(n >= 1, context << ": no nodes");
+    im.nodes.resize(n);
+    std::size_t leaves = 0;
+    for (std::size_t i = 0; i < n; ++i) {
+      auto& nd = im.nodes[i];
+      nd.first_child = r.get_i32();
+      nd.num_children = r.get_i32();
+      if (nd.num_children == 0) {
+        ++leaves;
+        continue;
+      }
+      // Children follow their parent (breadth-first), so the tree has no cycles.
+      CHANGEDET_IO_CHECK(nd.num_children > 0 && nd.first_child > static_cast<std::int64_t>(i) &&
+                             static_cast<std::int64_t>(nd.first_child) + nd.num_children <= static_cast<std::int64_t>(n),
+                         context << ": node " << i << " has bad children " << nd.first_child << " + " << nd.num_children);
+    }
+    CHANGEDET_IO_CHECK(leaves <= static_cast<std::size_t>(kMaxWords), context << ": " << leaves << " words exceed 2^20");
+    const cv::Mat centroids = r.get_mat();
+    CHANGEDET_IO_CHECK(centroids.type() == CV_32F && centroids.rows == static_cast<int>(n) && centroids.cols == im.dim,
+                       context << ": centroid matrix " << centroids.rows << " x " << centroids.cols << " does not match "
+                               << n << " nodes of dimension " << im.dim);
+    CHANGEDET_IO_CHECK(cv::checkRange(centroids), context << ": centroids hold NaN or Inf");
+    r.expect_end();
+    im.finish(centroids);
+    return v;
+  }
+  const std::size_t n = r.get_count(2, "nodes");
   CHANGEDET_IO_CHECK(n >= 1, context << ": no nodes");
   im.nodes.resize(n);
-  std::size_t leaves = 0;
+  std::uint64_t next = 1;
   for (std::size_t i = 0; i < n; ++i) {
     auto& nd = im.nodes[i];
-    nd.first_child = r.get_i32();
-    nd.num_children = r.get_i32();
-    if (nd.num_children == 0) {
-      ++leaves;
-      continue;
-    }
-    // Children follow their parent (breadth-first), so the tree has no cycles.
-    CHANGEDET_IO_CHECK(nd.num_children > 0 && nd.first_child > static_cast<std::int64_t>(i) &&
-                           static_cast<std::int64_t>(nd.first_child) + nd.num_children <= static_cast<std::int64_t>(n),
-                       context << ": node " << i << " has bad children " << nd.first_child << " + " << nd.num_children);
+    nd.num_children = r.get<std::uint16_t>();
+    if (nd.num_children == 0) continue;
+    // Breadth-first: the children of node i are the next ones after those of nodes < i.
+    CHANGEDET_IO_CHECK(next > i && next + static_cast<std::uint64_t>(nd.num_children) <= n,
+                       context << ": node " << i << " has " << nd.num_children << " children beyond the " << n << " nodes");
+    nd.first_child = static_cast<std::int32_t>(next);
+    next += static_cast<std::uint64_t>(nd.num_children);
   }
-  CHANGEDET_IO_CHECK(leaves <= static_cast<std::size_t>(kMaxWords), context << ": " << leaves << " words exceed 2^20");
-  im.centroids = r.get_mat();
-  CHANGEDET_IO_CHECK(im.centroids.type() == CV_32F && im.centroids.rows == static_cast<int>(n) && im.centroids.cols == im.dim,
-                     context << ": centroid matrix " << im.centroids.rows << " x " << im.centroids.cols << " does not match "
-                             << n << " nodes of dimension " << im.dim);
-  CHANGEDET_IO_CHECK(cv::checkRange(im.centroids), context << ": centroids hold NaN or Inf");
-  r.expect_end();
-  im.finish();
+  CHANGEDET_IO_CHECK(next == n, context << ": the tree's children reach " << next << " of " << n << " nodes");
+  int words = 0, inner_rows = 0;
+  im.number(words, inner_rows);
+  CHANGEDET_IO_CHECK(words <= kMaxWords, context << ": " << words << " words exceed 2^20");
+  while (r.position() % 4 != 0) r.get_u8();
+  const std::size_t dim = static_cast<std::size_t>(im.dim);
+  if (version == kLayoutFloat) {
+    im.encoding = VocabularyEncoding::Float32;
+    CHANGEDET_IO_CHECK(r.remaining() == n * dim * 4, context << ": " << r.remaining() << " bytes of centroids, "
+                                                             << n * dim * 4 << " expected for " << n << " nodes of "
+                                                             << im.dim << " floats");
+    const std::uint8_t* p = r.get_span(n * dim * 4);
+    const bool in_place = backing && ByteWriter::host_is_little_endian() &&
+                          reinterpret_cast<std::uintptr_t>(p) % alignof(float) == 0;
+    auto* fp = reinterpret_cast<float*>(const_cast<std::uint8_t*>(p));
+    cv::Mat in_rows(inner_rows, im.dim, CV_32F), word_rows(words, im.dim, CV_32F);
+    if (in_place) {
+      in_rows = cv::Mat(inner_rows, im.dim, CV_32F, fp);
+      word_rows = cv::Mat(words, im.dim, CV_32F, fp + static_cast<std::size_t>(inner_rows) * dim);
+      im.backing = std::move(backing);
+    } else {
+      ByteReader rr(p, n * dim * 4, context);
+      for (cv::Mat* m : {&in_rows, &word_rows})
+        for (int i = 0; i < m->rows; ++i)
+          for (std::size_t d = 0; d < dim; ++d) m->ptr<float>(i)[d] = rr.get_f32();
+    }
+    CHANGEDET_IO_CHECK(cv::checkRange(in_rows) && cv::checkRange(word_rows), context << ": centroids hold NaN or Inf");
+    im.inner = in_rows;
+    im.exemplars = word_rows;
+    return v;
+  }
+  im.encoding = VocabularyEncoding::Uint8;
+  CHANGEDET_IO_CHECK(r.remaining() == n * (8 + dim), context << ": " << r.remaining() << " bytes of 8-bit centroids, "
+                                                              << n * (8 + dim) << " expected for " << n << " nodes of "
+                                                              << im.dim << " dimensions");
+  std::vector<float> offset(n), scale(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    offset[i] = r.get_f32();
+    scale[i] = r.get_f32();
+    CHANGEDET_IO_CHECK(std::isfinite(offset[i]) && std::isfinite(scale[i]) && scale[i] >= 0 &&
+                           std::isfinite(offset[i] + 255.f * scale[i]),
+                       context << ": row " << i << " has offset " << offset[i] << " and scale " << scale[i]);
+  }
+  const std::uint8_t* codes = r.get_span(n * dim);
+  im.inner.create(inner_rows, im.dim, CV_32F);
+  im.exemplars.create(words, im.dim, CV_32F);
+  cv::parallel_for_(cv::Range(0, static_cast<int>(n)), [&](const cv::Range& range) {
+    for (int i = range.start; i < range.end; ++i) {
+      const bool inner = i < inner_rows;
+      float* out = inner ? im.inner.ptr<float>(i) : im.exemplars.ptr<float>(i - inner_rows);
+      const std::uint8_t* c = codes + static_cast<std::size_t>(i) * dim;
+      for (std::size_t d = 0; d < dim; ++d) out[d] = offset[i] + scale[i] * static_cast<float>(c[d]);
+    }
+  });
   return v;
 }
 

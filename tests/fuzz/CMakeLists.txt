@@ -40,6 +40,7 @@ changedet_add_fuzz_target(map_load MODULES core egomotion motion_prior bolcf sbo
 changedet_add_fuzz_target(json MODULES core)
 changedet_add_fuzz_target(tasks MODULES core evaluation)
 changedet_add_fuzz_target(sequence MODULES core)
+changedet_add_fuzz_target(vocabulary_file MODULES core bolcf)
 changedet_add_fuzz_target(options MODULES core egomotion motion_prior bolcf sbow evaluation image_difference)
 
 # Every fuzz program (or replay program) at once.

@@ -5,7 +5,8 @@
 // (MapFileWriter), so the fuzzed bytes reach the parsers, and runs every parser whose
 // section is present, independently of the others:
 //   motion_prior.vocabulary  MotionVocabulary::load / from_bytes, nearest-word queries
-//   bolcf.vocabulary         Vocabulary::load / from_bytes, encode, nearest_words
+//   bolcf.vocabulary         Vocabulary::load / from_bytes (layouts 1-3), encode, nearest_words
+//   bolcf.vocabulary_ref     MapVocabularyRef::from_bytes (a map's reference to its vocabulary file)
 //   bolcf.index              BolcfIndex::load (with the input's vocabulary, else a small
 //                            built-in one), exact and fast queries
 //   bolcf.extractor          LocalFeatureOptions::from_json; a cheap dense extractor is run
@@ -24,6 +25,7 @@
 #include "changedet/motion_prior.hpp"
 #include "changedet/sbow.hpp"
 #include "fuzz_util.hpp"
+#include "fuzz_vocabulary.hpp"
 
 namespace {
 
@@ -86,19 +88,7 @@ void fuzz_motion_vocabulary(const MapFileReader& r, const Bytes& bytes) {
 
 std::shared_ptr<const Vocabulary> fuzz_vocabulary(const MapFileReader& r, const Bytes& bytes) {
   auto v = std::make_shared<const Vocabulary>(Vocabulary::load(r));
-  fuzz::expect(same(v->to_bytes(), bytes.data(), bytes.size()), "vocabulary: to_bytes does not round-trip");
-  fuzz::expect(v->size() >= 1 && v->exemplars().rows == v->size() && v->exemplars().cols == v->dimension(),
-               "vocabulary: exemplars do not match size x dimension");
-  const cv::Mat q = probe_rows(3, v->dimension());
-  for (std::uint32_t w : v->encode(q))
-    fuzz::expect(w < static_cast<std::uint32_t>(v->size()), "vocabulary: encode gave a word out of range");
-  const int k = std::min(3, v->size());
-  std::vector<std::uint32_t> words;
-  std::vector<float> dist;
-  v->nearest_words(q, k, 32, words, dist);
-  fuzz::expect(words.size() == static_cast<std::size_t>(3 * k), "vocabulary: nearest_words size");
-  for (std::uint32_t w : words)
-    fuzz::expect(w < static_cast<std::uint32_t>(v->size()), "vocabulary: nearest word out of range");
+  fuzz::check_vocabulary(*v, bytes, probe_rows(3, v->dimension()));
   return v;
 }
 
@@ -197,6 +187,14 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   if (r.has_section("bolcf.vocabulary")) {
     const Bytes b = bytes_of("bolcf.vocabulary");
     fuzz::accepts([&] { vocab = fuzz_vocabulary(r, b); });
+  }
+  if (r.has_section(MapVocabularyRef::kSection)) {
+    const Bytes b = bytes_of(MapVocabularyRef::kSection);
+    fuzz::accepts([&] {
+      const MapVocabularyRef ref = MapVocabularyRef::from_bytes(b.data(), b.size(), "ref");
+      fuzz::expect(ref.to_bytes() == b, "vocabulary reference: to_bytes does not round-trip");
+      fuzz::expect(ref.file_name.find('/') == std::string::npos, "vocabulary reference: a path accepted as file name");
+    });
   }
   if (r.has_section("bolcf.index")) fuzz::accepts([&] { fuzz_index(r, vocab); });
   if (r.has_section("bolcf.extractor")) {

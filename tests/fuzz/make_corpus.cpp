@@ -1,6 +1,7 @@
 // Writes the seed corpus of every fuzz target: `fuzz_make_corpus OUT_DIR` makes
 // OUT_DIR/<target>/ with valid inputs made by the project itself:
 //   map_file      a small simulated map, a vocabulary file, an empty map
+//   vocabulary_file  that map's vocabulary as 8-bit and float32 vocabulary files
 //   map_sections  that map's sections as a section list (fuzz::make_section_list), whole
 //   map_load      and one section at a time
 //   json          the map's meta and extractor JSON, tasks.json, objects.json (excerpt)
@@ -128,6 +129,11 @@ void map_seeds(const std::string& work, const Sequence& seq) {
   // A vocabulary file and an empty map for the container target.
   save_vocabulary_file(work + "/vocab.map", det.localizer().vocabulary(), det.localizer().extractor().options());
   put("map_file", "vocab.map", read_text(work + "/vocab.map"));
+  // The vocabulary file target: the default 8-bit file above and a float32 one.
+  put("vocabulary_file", "uint8.vocab", read_text(work + "/vocab.map"));
+  save_vocabulary_file(work + "/vocab_f32.map", det.localizer().vocabulary(), det.localizer().extractor().options(),
+                       VocabularyEncoding::Float32);
+  put("vocabulary_file", "float32.vocab", read_text(work + "/vocab_f32.map"));
   MapFileWriter().write(work + "/empty.map");
   put("map_file", "empty.map", read_text(work + "/empty.map"));
   MapFileWriter w;

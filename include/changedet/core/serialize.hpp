@@ -109,6 +109,13 @@ class ByteReader {
     std::memcpy(out, data_ + pos_, n);
     pos_ += n;
   }
+  /// The next n bytes in place (no copy), valid as long as the underlying data.
+  const std::uint8_t* get_span(std::size_t n) {
+    need(n, "bytes");
+    const std::uint8_t* p = data_ + pos_;
+    pos_ += n;
+    return p;
+  }
   template <typename T>
   std::vector<T> get_vector() {
     const std::size_t n = get_count(sizeof(T), "vector");

@@ -532,7 +532,15 @@ class ChangeDetector {
 
   /// Opens a map; keyframe features stay in the (memory-mapped) file until used.
   /// Query-time options (R, K, prior switches) are taken from `query_options` when given.
+  /// A map built with a vocabulary file references it: it is looked up beside the map by
+  /// its file name (or give it with the overload below); its content hash must match.
   static ChangeDetector load(const std::string& path, const std::optional<ChangeDetectorOptions>& query_options = {}) {
+    return load(path, std::string(), query_options);
+  }
+  /// The same with the vocabulary file the map references ("" = beside the map; ignored
+  /// for a map that holds its own words). Opened shared (open_vocabulary_file).
+  static ChangeDetector load(const std::string& path, const std::string& vocabulary_file,
+                             const std::optional<ChangeDetectorOptions>& query_options = {}) {
     auto reader = std::make_shared<MapFileReader>(path);
     ChangeDetector d(query_options.value_or(ChangeDetectorOptions{}));
     const auto mv = reader->view("meta");
@@ -588,7 +596,7 @@ class ChangeDetector {
       d.prior_ = std::make_shared<MotionVocabulary>(MotionVocabulary::load(*reader));
       d.prior_given_ = true;
     }
-    d.localizer_ = std::make_shared<BolcfLocalizer>(BolcfLocalizer::load(*reader));
+    d.localizer_ = std::make_shared<BolcfLocalizer>(BolcfLocalizer::load(*reader, vocabulary_file));
     d.vocabulary_ = d.localizer_->index().vocabulary_ptr();
     for (int f : d.localizer_->index().frames())
       CHANGEDET_IO_CHECK(f >= 0 && static_cast<std::size_t>(f) < d.frames_.size(),
