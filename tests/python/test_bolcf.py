@@ -173,7 +173,12 @@ def test_cli_vocab_map_build_localize(cli, shared_data, tmp_path):
     assert r.returncode == 0, r.stderr
     info = json.loads(subprocess.run([cli, "map", "info", m, "--json", "-"], capture_output=True, text=True).stdout)
     assert info["frames"] == 51 and 0 < info["vocabulary_words"] <= 4096
-    assert {"bolcf.vocabulary", "bolcf.index", "bolcf.extractor", "meta"} <= {s["name"] for s in info["sections"]}
+    names = {s["name"] for s in info["sections"]}
+    # The map references the vocabulary file (hash + name) instead of holding its words.
+    assert {"bolcf.vocabulary_ref", "bolcf.index", "bolcf.extractor", "meta"} <= names
+    assert "bolcf.vocabulary" not in names
+    assert info["vocabulary"]["stored"] == "reference" and info["vocabulary"]["path"] == vocab
+    assert info["vocabulary_bytes"] == os.path.getsize(vocab) and info["bytes"] == os.path.getsize(m)
     img = sorted((k2 / "image_l").iterdir())[20]
     r = subprocess.run([cli, "localize", "--map", m, "--image", str(img), "--top", "5", "--json", "-"],
                        capture_output=True, text=True)
