@@ -4,9 +4,12 @@
 // queries, recall of the exact top-10, and bytes per map image for the codes. The note also
 // gives the previous default (FLANN word search, 32 words, 512 checks) on the same queries.
 #include <chrono>
+#include <filesystem>
 #include <iostream>
 #include <numeric>
 #include <sstream>
+
+#include <stdlib.h>
 
 #include "changedet/bolcf.hpp"
 #include "cli.hpp"
@@ -18,33 +21,61 @@ double ms_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
 }
 
-BenchRow run(bool quick) {
-  const int dim = 128, groups = quick ? 32 : 256, per_group = quick ? 64 : 256;
-  const int true_words = groups * per_group;
-  const int per_image = 169, step = 17;
-  const std::vector<int> sizes = quick ? std::vector<int>{500} : std::vector<int>{1000, 10000, 50000};
-  const std::vector<int> exact_queries = quick ? std::vector<int>{2} : std::vector<int>{10, 4, 3};
-  cv::RNG rng(2024);
-  // Scene words: `groups` coarse centres, each with `per_group` nearby sub-centres.
-  cv::Mat coarse(groups, dim, CV_32F), centres(true_words, dim, CV_32F);
-  rng.fill(coarse, cv::RNG::UNIFORM, 0, 1);
-  for (int w = 0; w < true_words; ++w) {
-    cv::Mat n(1, dim, CV_32F);
-    rng.fill(n, cv::RNG::NORMAL, 0, 0.08);
-    centres.row(w) = coarse.row(w / per_group) + n;
+std::string make_temp_dir(const std::string& name) {
+  std::string t = (std::filesystem::temp_directory_path() / (name + ".XXXXXX")).string();
+  CHANGEDET_RUNTIME(::mkdtemp(t.data()) != nullptr, "cannot make a temporary folder " << t);
+  return t;
+}
+
+// Synthetic scene words: `groups` coarse centres, each with `per_group` nearby sub-centres,
+// and a training set of two noisy samples of every scene word.
+struct Scene {
+  int dim = 128;
+  cv::Mat centres, train;
+  cv::RNG rng{2024};
+  Scene(int groups, int per_group) {
+    const int true_words = groups * per_group;
+    cv::Mat coarse(groups, dim, CV_32F);
+    centres.create(true_words, dim, CV_32F);
+    rng.fill(coarse, cv::RNG::UNIFORM, 0, 1);
+    for (int w = 0; w < true_words; ++w) {
+      cv::Mat n(1, dim, CV_32F);
+      rng.fill(n, cv::RNG::NORMAL, 0, 0.08);
+      centres.row(w) = coarse.row(w / per_group) + n;
+    }
+    train.create(2 * true_words, dim, CV_32F);
+    for (int i = 0; i < train.rows; ++i) noisy(i % true_words, 0.01f).copyTo(train.row(i));
   }
-  auto noisy = [&](int w, float sigma) {
+  int words() const { return centres.rows; }
+  cv::Mat noisy(int w, float sigma) {
     cv::Mat n(1, dim, CV_32F);
     rng.fill(n, cv::RNG::NORMAL, 0, sigma);
     return cv::Mat(centres.row(w) + n);
-  };
-  // Vocabulary trained on two noisy samples of every scene word.
-  cv::Mat train(2 * true_words, dim, CV_32F);
-  for (int i = 0; i < train.rows; ++i) noisy(i % true_words, 0.01f).copyTo(train.row(i));
+  }
+  // A query near route image `at`: its scene words with noise, 20 % replaced by clutter.
+  cv::Mat query(const std::vector<int>& route, int at, int per_image, int step) {
+    cv::Mat q(per_image, dim, CV_32F);
+    for (int j = 0; j < per_image; ++j) {
+      const int w = rng.uniform(0.f, 1.f) < 0.2f ? rng.uniform(0, words()) : route[static_cast<std::size_t>(at) * step + j];
+      noisy(w, 0.03f).copyTo(q.row(j));
+    }
+    return q;
+  }
+};
+
+BenchRow run(bool quick) {
+  const int groups = quick ? 32 : 256, per_group = quick ? 64 : 256;
+  Scene scene(groups, per_group);
+  const int dim = scene.dim, true_words = scene.words();
+  const int per_image = 169, step = 17;
+  const std::vector<int> sizes = quick ? std::vector<int>{500} : std::vector<int>{1000, 10000, 50000};
+  const std::vector<int> exact_queries = quick ? std::vector<int>{2} : std::vector<int>{10, 4, 3};
+  cv::RNG& rng = scene.rng;
+  const cv::Mat& centres = scene.centres;
   VocabularyOptions vo;
   vo.words = true_words;
   auto t0 = std::chrono::steady_clock::now();
-  auto vocab = std::make_shared<const Vocabulary>(Vocabulary::train(train, vo));
+  auto vocab = std::make_shared<const Vocabulary>(Vocabulary::train(scene.train, vo));
   const double train_ms = ms_since(t0);
   const std::vector<std::uint32_t> word_of = vocab->encode(centres);
   // Map images along a route: image i sees scene words L[i*step .. i*step+169).
@@ -68,14 +99,8 @@ BenchRow run(bool quick) {
     int top1 = 0;
     const int nq = exact_queries[s];
     for (int qi = 0; qi < nq; ++qi) {
-      // A query near map image `at`: its scene words with noise, 20 % replaced by clutter.
       const int at = (qi * 7919 + 13) % sizes[s];
-      cv::Mat q(per_image, dim, CV_32F);
-      for (int j = 0; j < per_image; ++j) {
-        const int w = rng.uniform(0.f, 1.f) < 0.2f ? rng.uniform(0, true_words)
-                                                   : route[static_cast<std::size_t>(at) * step + j];
-        noisy(w, 0.03f).copyTo(q.row(j));
-      }
+      const cv::Mat q = scene.query(route, at, per_image, step);
       QueryOptions eo;
       eo.exact = true;
       t0 = std::chrono::steady_clock::now();
@@ -114,6 +139,79 @@ BenchRow run(bool quick) {
 }
 
 const RegisterBench reg("bolcf_query", run);
+
+// `bolcf_vocabulary_uint8` row: localize (index query) on one map of 10,000 images with the
+// same vocabulary read from its 8-bit file and from its float32 file, both opened shared
+// (open_vocabulary_file), the same queries in the same run; the note gives the file sizes,
+// the open times and how often the 8-bit top-1 / top-10 agree with the float one.
+BenchRow run_uint8(bool quick) {
+  Scene scene(quick ? 32 : 256, quick ? 64 : 256);
+  const int per_image = 169, step = 17, images = quick ? 500 : 10000, queries = quick ? 3 : 30;
+  VocabularyOptions vo;
+  vo.words = scene.words();
+  const Vocabulary trained = Vocabulary::train(scene.train, vo);
+  const std::string dir = make_temp_dir("bench_vocabulary");
+  const std::string f8 = dir + "/uint8.vocab", f32 = dir + "/float32.vocab";
+  save_vocabulary_file(f8, trained, LocalFeatureOptions{}, VocabularyEncoding::Uint8);
+  save_vocabulary_file(f32, trained, LocalFeatureOptions{}, VocabularyEncoding::Float32);
+  auto t0 = std::chrono::steady_clock::now();
+  const auto v8 = open_vocabulary_file(f8);
+  const double open8 = ms_since(t0);
+  t0 = std::chrono::steady_clock::now();
+  const auto v32 = open_vocabulary_file(f32);
+  const double open32 = ms_since(t0);
+  std::vector<int> route(static_cast<std::size_t>(images) * step + per_image);
+  for (auto& w : route) w = scene.rng.uniform(0, scene.words());
+  // Each map is indexed with its own vocabulary's words.
+  BolcfIndex i8(v8), i32(v32);
+  const std::vector<std::uint32_t> w8 = v8->encode(scene.centres), w32 = v32->encode(scene.centres);
+  for (int i = 0; i < images; ++i) {
+    std::vector<std::uint32_t> c8(per_image), c32(per_image);
+    for (int j = 0; j < per_image; ++j) {
+      const int w = route[static_cast<std::size_t>(i) * step + j];
+      c8[j] = w8[w];
+      c32[j] = w32[w];
+    }
+    i8.add(i, c8);
+    i32.add(i, c32);
+  }
+  double ms8 = 0, ms32 = 0, overlap = 0;
+  int same_top1 = 0, top1_8 = 0, top1_32 = 0;
+  for (int qi = 0; qi < queries; ++qi) {
+    const int at = (qi * 7919 + 13) % images;
+    const cv::Mat q = scene.query(route, at, per_image, step);
+    if (qi == 0) i8.query(q), i32.query(q);  // warm-up: the lower-bound projections
+    t0 = std::chrono::steady_clock::now();
+    const auto a = i8.query(q);
+    ms8 += ms_since(t0);
+    t0 = std::chrono::steady_clock::now();
+    const auto b = i32.query(q);
+    ms32 += ms_since(t0);
+    same_top1 += !a.empty() && !b.empty() && a[0].frame == b[0].frame;
+    top1_8 += !a.empty() && std::abs(a[0].frame - at) <= 1;
+    top1_32 += !b.empty() && std::abs(b[0].frame - at) <= 1;
+    overlap += BolcfIndex::recall(b, a);
+  }
+  std::error_code ec;
+  const auto b8 = std::filesystem::file_size(f8, ec), b32 = std::filesystem::file_size(f32, ec);
+  std::filesystem::remove_all(dir, ec);
+  BenchRow row;
+  row.name = "bolcf_vocabulary_uint8";
+  row.ms = ms8 / queries;
+  row.baseline = "the same vocabulary as float32";
+  row.baseline_ms = ms32 / queries;
+  std::ostringstream note;
+  note << trained.size() << " words x 128-D, " << images << " map images, " << queries << " queries: file " << b8
+       << " B (" << double(b8) / trained.size() << " B/word) vs " << b32 << " B (" << double(b32) / trained.size()
+       << " B/word); open " << open8 << " ms vs " << open32 << " ms (float32 used in place from the mapping); same top-1 "
+       << same_top1 << "/" << queries << ", top-1 correct " << top1_8 << " vs " << top1_32 << ", top-10 overlap "
+       << overlap / queries;
+  row.note = note.str();
+  std::cerr << "bolcf_vocabulary_uint8: " << note.str() << std::endl;
+  return row;
+}
+
+const RegisterBench reg_uint8("bolcf_vocabulary_uint8", run_uint8);
 
 }  // namespace
 }  // namespace changedet::cli
