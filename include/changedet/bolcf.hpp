@@ -354,10 +354,12 @@ class BolcfIndex {
   const std::vector<std::uint32_t>& codes(std::size_t i) const { return codes_.at(i); }
   const Vocabulary& vocabulary() const { return *vocab_; }
   std::shared_ptr<const Vocabulary> vocabulary_ptr() const { return vocab_; }
-  /// Bytes the packed 20-bit codes take per image on average (section bolcf.index).
+  /// Bytes an image takes on average in section bolcf.index (frame, count, Rice-coded codes).
   double bytes_per_image() const;
 
-  /// Section "bolcf.index" (frames and 20-bit packed codes; the vocabulary is separate).
+  /// Section "bolcf.index" (layout 2: per image the frame as a varint delta, the code count,
+  /// and the sorted codes' gaps Rice-coded with a per-image parameter, ~10-12 bits a code;
+  /// layout 1, 20 bits a code, is still read). The vocabulary is separate.
   std::vector<std::uint8_t> to_bytes() const;
   static BolcfIndex from_bytes(const std::uint8_t* data, std::size_t size, const std::string& context,
                                std::shared_ptr<const Vocabulary> vocabulary);
@@ -482,7 +484,7 @@ std::string find_map_vocabulary(const MapFileReader& map, const MapVocabularyRef
 std::shared_ptr<const Vocabulary> load_map_vocabulary(const MapFileReader& map, const std::string& vocabulary_file = "");
 
 /// The localization part of `changedet map build`: builds a BolcfLocalizer over `seq`
-/// and adds its sections (bolcf.extractor, bolcf.vocabulary, bolcf.index) to `map`.
+/// and adds its sections (bolcf.extractor, bolcf.vocabulary or bolcf.vocabulary_ref, bolcf.index) to `map`.
 /// With a vocabulary file, its extractor options replace options.features (the words only
 /// make sense for those features); without one, a vocabulary is trained on the sequence's
 /// own frames. stats.note says which happened.

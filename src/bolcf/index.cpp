@@ -1,6 +1,7 @@
 // NBNN index over map images stored as 20-bit word codes, with an inverted file for the
 // fast (bound-and-rerank) search and brute force as the exact reference.
 #include <algorithm>
+#include <limits>
 #include <chrono>
 #include <cmath>
 #include <unordered_set>
@@ -256,29 +257,112 @@ double BolcfIndex::recall(const std::vector<QueryResult>& reference, const std::
   return double(hit) / reference.size();
 }
 
+namespace {
+
+// Layout 2 of bolcf.index: per image the sorted, unique codes as Rice-coded gaps
+// (gap_0 = code_0, gap_j = code_j - code_{j-1} - 1), with the Rice parameter k chosen per
+// image for the fewest bits: ~10-12 bits a code instead of 20 (the mean gap is W / 169).
+constexpr std::uint32_t kIndexLayoutPacked20 = 1;
+constexpr std::uint32_t kIndexLayoutRice = 2;
+constexpr int kMaxRiceK = 24;
+
+std::size_t rice_bits(const std::vector<std::uint32_t>& c, int k) {
+  std::size_t bits = 0;
+  std::uint32_t prev = 0;
+  for (std::size_t j = 0; j < c.size(); ++j) {
+    const std::uint32_t gap = j == 0 ? c[0] : c[j] - prev - 1;
+    bits += (gap >> k) + 1 + static_cast<std::size_t>(k);
+    prev = c[j];
+  }
+  return bits;
+}
+
+int best_rice_k(const std::vector<std::uint32_t>& c, std::size_t* bits) {
+  int best = 0;
+  std::size_t best_bits = rice_bits(c, 0);
+  for (int k = 1; k <= kMaxRiceK; ++k) {
+    const std::size_t b = rice_bits(c, k);
+    if (b < best_bits) best_bits = b, best = k;
+  }
+  if (bits) *bits = best_bits;
+  return best;
+}
+
+void put_varint(ByteWriter& w, std::uint64_t v) {
+  while (v >= 0x80) {
+    w.put_u8(static_cast<std::uint8_t>(v | 0x80));
+    v >>= 7;
+  }
+  w.put_u8(static_cast<std::uint8_t>(v));
+}
+
+std::uint64_t get_varint(ByteReader& r) {
+  std::uint64_t v = 0;
+  for (int shift = 0; shift < 64; shift += 7) {
+    const std::uint8_t b = r.get_u8();
+    v |= static_cast<std::uint64_t>(b & 0x7f) << shift;
+    if (!(b & 0x80)) return v;
+  }
+  CHANGEDET_IO_CHECK(false, r.context() << ": a variable-length number longer than 64 bits");
+  return 0;
+}
+
+std::size_t varint_size(std::uint64_t v) {
+  std::size_t n = 1;
+  while (v >= 0x80) v >>= 7, ++n;
+  return n;
+}
+
+}  // namespace
+
 double BolcfIndex::bytes_per_image() const {
   if (frames_.empty()) return 0;
   std::size_t bytes = 0;
-  for (const auto& c : codes_) bytes += 8 + (c.size() * Vocabulary::kCodeBits + 7) / 8;
+  int prev = -1;
+  for (std::size_t i = 0; i < codes_.size(); ++i) {
+    std::size_t bits = 0;
+    best_rice_k(codes_[i], &bits);
+    const std::size_t packed = (bits + 7) / 8;
+    const std::int64_t delta = static_cast<std::int64_t>(frames_[i]) - prev;
+    bytes += varint_size(static_cast<std::uint64_t>(delta < 0 ? ((-delta) << 1) | 1 : delta << 1)) +
+             varint_size(codes_[i].size()) + 1 + varint_size(packed) + packed;
+    prev = frames_[i];
+  }
   return double(bytes) / frames_.size();
 }
 
 std::vector<std::uint8_t> BolcfIndex::to_bytes() const {
   ByteWriter w;
-  w.put_u32(1);  // layout version
-  w.put_u32(Vocabulary::kCodeBits);
+  w.put_u32(kIndexLayoutRice);
   w.put_u32(static_cast<std::uint32_t>(vocab_->size()));
   w.put_u64(frames_.size());
   std::vector<std::uint8_t> packed;
+  int prev_frame = -1;
   for (std::size_t i = 0; i < frames_.size(); ++i) {
     const auto& c = codes_[i];
-    w.put_i32(frames_[i]);
-    w.put_u32(static_cast<std::uint32_t>(c.size()));
-    packed.assign((c.size() * Vocabulary::kCodeBits + 7) / 8, 0);
+    // Frame as a zigzag delta from the previous one (1 byte along a route).
+    const std::int64_t delta = static_cast<std::int64_t>(frames_[i]) - prev_frame;
+    put_varint(w, static_cast<std::uint64_t>(delta < 0 ? ((-delta) << 1) | 1 : delta << 1));
+    prev_frame = frames_[i];
+    put_varint(w, c.size());
+    std::size_t bits = 0;
+    const int k = best_rice_k(c, &bits);
+    w.put_u8(static_cast<std::uint8_t>(k));
+    packed.assign((bits + 7) / 8, 0);
     std::size_t bit = 0;
-    for (auto code : c)
-      for (int b = 0; b < Vocabulary::kCodeBits; ++b, ++bit)
-        if (code >> b & 1u) packed[bit >> 3] |= static_cast<std::uint8_t>(1u << (bit & 7));
+    const auto put_bit = [&](bool one) {
+      if (one) packed[bit >> 3] |= static_cast<std::uint8_t>(1u << (bit & 7));
+      ++bit;
+    };
+    std::uint32_t prev = 0;
+    for (std::size_t j = 0; j < c.size(); ++j) {
+      const std::uint32_t gap = j == 0 ? c[0] : c[j] - prev - 1;
+      for (std::uint32_t q = gap >> k; q > 0; --q) put_bit(true);
+      put_bit(false);
+      for (int b = 0; b < k; ++b) put_bit(gap >> b & 1u);
+      prev = c[j];
+    }
+    put_varint(w, packed.size());
     w.put_bytes(packed.data(), packed.size());
   }
   return w.take();
@@ -289,26 +373,74 @@ BolcfIndex BolcfIndex::from_bytes(const std::uint8_t* data, std::size_t size, co
   BolcfIndex idx(std::move(vocabulary));
   ByteReader r(data, size, context);
   const std::uint32_t version = r.get_u32();
-  CHANGEDET_IO_CHECK(version == 1, context << ": index layout version " << version << " (1 expected)");
-  const std::uint32_t bits = r.get_u32();
-  CHANGEDET_IO_CHECK(bits == static_cast<std::uint32_t>(Vocabulary::kCodeBits), context << ": " << bits << "-bit codes (20 expected)");
+  CHANGEDET_IO_CHECK(version == kIndexLayoutPacked20 || version == kIndexLayoutRice,
+                     context << ": index layout version " << version << " (1 or 2 expected)");
+  if (version == kIndexLayoutPacked20) {
+    const std::uint32_t bits = r.get_u32();
+    CHANGEDET_IO_CHECK(bits == static_cast<std::uint32_t>(Vocabulary::kCodeBits), context << ": " << bits << "-bit codes (20 expected)");
+  }
   const std::uint32_t words = r.get_u32();
   CHANGEDET_IO_CHECK(words == static_cast<std::uint32_t>(idx.vocab_->size()),
                      context << ": index made for " << words << " words, the vocabulary has " << idx.vocab_->size());
-  const std::size_t n = r.get_count(8, "images");
+  const std::size_t n = r.get_count(version == kIndexLayoutRice ? 4 : 8, "images");
   std::vector<std::uint8_t> packed;
+  std::int64_t prev_frame = -1;
   for (std::size_t i = 0; i < n; ++i) {
-    const int frame = r.get_i32();
-    const std::uint32_t count = r.get_u32();
-    CHANGEDET_IO_CHECK(count >= 1 && count <= r.remaining() * 8 / Vocabulary::kCodeBits,
-                       context << ": image " << i << " has a bad code count " << count);
-    packed.resize((std::size_t(count) * Vocabulary::kCodeBits + 7) / 8);
-    r.get_bytes(packed.data(), packed.size());
-    std::vector<std::uint32_t> c(count, 0);
-    std::size_t bit = 0;
-    for (auto& code : c)
-      for (int b = 0; b < Vocabulary::kCodeBits; ++b, ++bit)
-        if (packed[bit >> 3] >> (bit & 7) & 1u) code |= 1u << b;
+    int frame = 0;
+    std::vector<std::uint32_t> c;
+    if (version == kIndexLayoutPacked20) {
+      frame = r.get_i32();
+      const std::uint32_t count = r.get_u32();
+      CHANGEDET_IO_CHECK(count >= 1 && count <= r.remaining() * 8 / Vocabulary::kCodeBits,
+                         context << ": image " << i << " has a bad code count " << count);
+      packed.resize((std::size_t(count) * Vocabulary::kCodeBits + 7) / 8);
+      r.get_bytes(packed.data(), packed.size());
+      c.assign(count, 0);
+      std::size_t bit = 0;
+      for (auto& code : c)
+        for (int b = 0; b < Vocabulary::kCodeBits; ++b, ++bit)
+          if (packed[bit >> 3] >> (bit & 7) & 1u) code |= 1u << b;
+    } else {
+      const std::uint64_t z = get_varint(r);
+      const std::int64_t delta = (z & 1) ? -static_cast<std::int64_t>(z >> 1) : static_cast<std::int64_t>(z >> 1);
+      const std::int64_t f = prev_frame + delta;
+      CHANGEDET_IO_CHECK((z >> 1) <= (1ull << 32) && f >= std::numeric_limits<int>::min() && f <= std::numeric_limits<int>::max(),
+                         context << ": image " << i << " has a frame out of range");
+      frame = static_cast<int>(f);
+      prev_frame = f;
+      const std::uint64_t count = get_varint(r);
+      const int k = r.get_u8();
+      CHANGEDET_IO_CHECK(k <= kMaxRiceK, context << ": image " << i << " has Rice parameter " << k);
+      const std::uint64_t nbytes = get_varint(r);
+      CHANGEDET_IO_CHECK(nbytes <= r.remaining() && count >= 1 && count <= nbytes * 8 / (1 + std::uint64_t(k)),
+                         context << ": image " << i << " has a bad code count " << count << " in " << nbytes << " bytes");
+      const std::uint8_t* p = r.get_span(static_cast<std::size_t>(nbytes));
+      const std::size_t total_bits = static_cast<std::size_t>(nbytes) * 8;
+      std::size_t bit = 0;
+      const auto get_bit = [&]() -> bool {
+        CHANGEDET_IO_CHECK(bit < total_bits, context << ": image " << i << ": codes run past their " << nbytes << " bytes");
+        const bool one = p[bit >> 3] >> (bit & 7) & 1u;
+        ++bit;
+        return one;
+      };
+      c.resize(static_cast<std::size_t>(count));
+      std::uint64_t prev = 0;
+      for (std::size_t j = 0; j < c.size(); ++j) {
+        std::uint64_t q = 0;
+        while (get_bit()) {
+          ++q;
+          CHANGEDET_IO_CHECK(q <= words, context << ": image " << i << ": a code beyond the " << words << " words");
+        }
+        std::uint64_t gap = q << k;
+        for (int b = 0; b < k; ++b) gap |= static_cast<std::uint64_t>(get_bit()) << b;
+        const std::uint64_t code = j == 0 ? gap : prev + 1 + gap;
+        CHANGEDET_IO_CHECK(code < words, context << ": image " << i << ": code " << code << " beyond the " << words << " words");
+        c[j] = static_cast<std::uint32_t>(code);
+        prev = code;
+      }
+      CHANGEDET_IO_CHECK((bit + 7) / 8 == nbytes, context << ": image " << i << ": " << nbytes - (bit + 7) / 8
+                                                          << " unused bytes after its codes");
+    }
     try {
       idx.add(frame, c);
     } catch (const std::invalid_argument& e) {

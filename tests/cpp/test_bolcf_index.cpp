@@ -365,7 +365,7 @@ TEST_CASE("BolcfIndex: const queries from many threads agree") {
   }
 }
 
-TEST_CASE("BolcfIndex: 20-bit packed codes, save/load, corrupt sections") {
+TEST_CASE("BolcfIndex: Rice-coded codes (layout 2), the 20-bit layout 1 of older maps, save/load, corrupt sections") {
   VocabularyOptions vo;
   vo.words = 1 << 20;
   // A large vocabulary of distinct points so that codes use all 20 bits.
@@ -380,9 +380,35 @@ TEST_CASE("BolcfIndex: 20-bit packed codes, save/load, corrupt sections") {
     for (auto& x : c) x = rng() % v->size();
     idx.add(i * 2, c);
   }
-  CHECK(idx.bytes_per_image() <= 512);
-  CHECK(idx.bytes_per_image() > 8 + 160 * 20 / 8);
   const auto bytes = idx.to_bytes();
+  // bytes_per_image is what the section holds per image (after its 16-byte header), well
+  // under the 20 bits a code of layout 1 (8 + 423 bytes for 169 codes).
+  CHECK(idx.bytes_per_image() == Approx((bytes.size() - 16) / 20.0));
+  CHECK(idx.bytes_per_image() < 0.6 * (8 + 169 * 20 / 8));
+  // Layout 1, as maps before it hold it: frames and counts as i32/u32, codes at 20 bits.
+  ByteWriter old;
+  old.put_u32(1);
+  old.put_u32(20);
+  old.put_u32(static_cast<std::uint32_t>(v->size()));
+  old.put_u64(idx.size());
+  for (std::size_t i = 0; i < idx.size(); ++i) {
+    const auto& c = idx.codes(i);
+    old.put_i32(idx.frames()[i]);
+    old.put_u32(static_cast<std::uint32_t>(c.size()));
+    std::vector<std::uint8_t> packed((c.size() * 20 + 7) / 8, 0);
+    std::size_t bit = 0;
+    for (auto code : c)
+      for (int b = 0; b < 20; ++b, ++bit)
+        if (code >> b & 1u) packed[bit >> 3] |= static_cast<std::uint8_t>(1u << (bit & 7));
+    old.put_bytes(packed.data(), packed.size());
+  }
+  const auto old_bytes = old.take();
+  const BolcfIndex from_old = BolcfIndex::from_bytes(old_bytes.data(), old_bytes.size(), "old", v);
+  REQUIRE(from_old.size() == idx.size());
+  for (std::size_t i = 0; i < idx.size(); ++i) CHECK(from_old.codes(i) == idx.codes(i));
+  CHECK(from_old.to_bytes() == bytes);  // re-saved in layout 2
+  WARN("169 random codes of " << v->size() << " words: layout 2 " << idx.bytes_per_image() << " B/image, layout 1 "
+                              << (old_bytes.size() - 20) / 20.0);
   const BolcfIndex back = BolcfIndex::from_bytes(bytes.data(), bytes.size(), "ctx", v);
   REQUIRE(back.size() == 20);
   for (std::size_t i = 0; i < 20; ++i) {
