@@ -16,7 +16,7 @@ CHANGEDET_WITH_CLANG=1 bash scripts/install-deps.sh
 
 BUILD=${FUZZ_BUILD_DIR:-build-fuzz}
 FUZZ_SECONDS=${FUZZ_SECONDS:-60}
-read -r -a targets <<< "${FUZZ_TARGETS:-map_file map_sections map_load json tasks sequence options}"
+read -r -a targets <<< "${FUZZ_TARGETS:-map_file map_sections map_load json tasks sequence options vocabulary_file}"
 
 mkdir -p "$BUILD"
 if ! cmake -S . -B "$BUILD" -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_BUILD_TYPE=RelWithDebInfo \
