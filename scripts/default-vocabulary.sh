@@ -5,7 +5,7 @@
 #   - the KITTI mini sequences and Gardens Point mini images of ../shared/data, when present,
 #   - the photos of Debian's opencv-doc (/usr/share/doc/opencv-doc/examples/data), when present.
 # Usage: bash scripts/default-vocabulary.sh [OUT]          (default: build/default.vocab)
-# Environment: BUILD_DIR (build), VOCAB_WORDS (65536), VOCAB_SEEDS ("2 3 4"; the demo is seed 1),
+# Environment: BUILD_DIR (build), VOCAB_WORDS (262144: every training descriptor its own word), VOCAB_SEEDS ("2 3 4"; the demo is seed 1),
 #   VOCAB_FRAMES (300 per seed), VOCAB_REAL (1: include ../shared/data; 0: simulator and
 #   opencv-doc only, independent of the real-image evaluation sets), VOCAB_ENCODING (uint8),
 #   VOCAB_WORK (where the training images are made: $BUILD/default_vocab_data).
@@ -15,7 +15,7 @@ cd "$(dirname "$0")/.."
 BUILD=${BUILD_DIR:-build}
 CLI="$BUILD/changedet"
 OUT=${1:-$BUILD/default.vocab}
-WORDS=${VOCAB_WORDS:-65536}
+WORDS=${VOCAB_WORDS:-262144}
 SEEDS=${VOCAB_SEEDS:-2 3 4}
 FRAMES=${VOCAB_FRAMES:-300}
 REAL=${VOCAB_REAL:-1}

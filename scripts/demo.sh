@@ -15,8 +15,12 @@ start=$(date +%s)
 
 echo "== 1/4 simulate a ${FRAMES}-frame route at ${SIZE}, ${FPS} Hz (ground truth: poses, objects, change boxes)"
 "$CLI" simulate --out "$OUT/dataset" --frames "$FRAMES" --fps "$FPS" --size "$SIZE" --seed 1 --format jpg
-echo "== 2/4 build the view-sequence map"
-"$CLI" map build --sequence "$OUT/dataset" --out "$OUT/route.map"
+echo "== 2/4 build the view-sequence map (BoLCF words from the default vocabulary, made once by scripts/default-vocabulary.sh)"
+VOCAB=${DEMO_VOCABULARY:-$BUILD/default.vocab}
+[ -f "$VOCAB" ] || BUILD_DIR="$BUILD" bash scripts/default-vocabulary.sh "$VOCAB"
+# The map references the vocabulary by hash and file name: keep a copy beside it.
+cp "$VOCAB" "$OUT/default.vocab"
+"$CLI" map build --sequence "$OUT/dataset" --out "$OUT/route.map" --vocabulary "$OUT/default.vocab"
 "$CLI" map info "$OUT/route.map" --json "$OUT/map_info.json"
 echo "== 3/4 detect changes in the first task's query (its +-exclusion frames are left out)"
 "$CLI" detect --map "$OUT/route.map" --tasks "$OUT/dataset/tasks.json" --task 0 \

@@ -51,13 +51,23 @@ int run(const Args& a) {
     vocab["file_name"] = ref.file_name;
     vocab["encoding"] = to_string(ref.encoding);
     vocab["words"] = ref.words;
-    const std::string file = find_map_vocabulary(map, ref, a.has("vocabulary") ? a.get("vocabulary") : std::string());
-    const VocabularyFileRef found = vocabulary_file_ref(file);
-    CHANGEDET_IO_CHECK(found.hash == ref.hash, path << ": built with the vocabulary '" << ref.file_name << "' of hash "
-                                                    << vocab.at("hash").as_string() << ", but " << file << " has hash "
-                                                    << found.hash_hex());
+    // Inspecting a map works without its vocabulary (a warning); a wrong one is an error.
+    std::string file;
+    try {
+      file = find_map_vocabulary(map, ref, a.has("vocabulary") ? a.get("vocabulary") : std::string());
+    } catch (const IoError& e) {
+      std::cerr << "map info: warning: " << e.what() << "\n";
+    }
     vocab["path"] = file;
-    out["vocabulary_bytes"] = found.bytes;
+    vocab["found"] = !file.empty();
+    out["vocabulary_bytes"] = 0;
+    if (!file.empty()) {
+      const VocabularyFileRef found = vocabulary_file_ref(file);
+      CHANGEDET_IO_CHECK(found.hash == ref.hash, path << ": built with the vocabulary '" << ref.file_name << "' of hash "
+                                                      << vocab.at("hash").as_string() << ", but " << file << " has hash "
+                                                      << found.hash_hex());
+      out["vocabulary_bytes"] = found.bytes;
+    }
   } else {
     vocab["stored"] = map.has_section("bolcf.vocabulary") ? "embedded" : "none";
     out["vocabulary_bytes"] = 0;  // the words, if any, are counted in `bytes`
@@ -71,8 +81,10 @@ int run(const Args& a) {
   std::cout << path << ": changedet map, format " << map.format_version() << ", " << map.file_size()
             << " bytes\n";
   if (vocab.at("stored").as_string() == "reference")
-    std::cout << "  vocabulary        " << vocab.at("path").as_string() << " (hash " << vocab.at("hash").as_string() << ", "
-              << out.at("vocabulary_bytes").as_int() << " bytes, " << vocab.at("encoding").as_string() << ", not in the map)\n";
+    std::cout << "  vocabulary        "
+              << (vocab.at("found").as_bool() ? vocab.at("path").as_string() : "'" + ref.file_name + "' (not found)")
+              << " (hash " << vocab.at("hash").as_string() << ", " << out.at("vocabulary_bytes").as_int() << " bytes, "
+              << vocab.at("encoding").as_string() << ", not in the map)\n";
   else
     std::cout << "  vocabulary        " << vocab.at("stored").as_string() << "\n";
   for (const char* key : {"frames", "keyframes", "motion_words", "vocabulary_words"})

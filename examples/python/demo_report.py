@@ -38,7 +38,9 @@ def main(out: pathlib.Path, seconds: int) -> None:
         "# changedet demo report",
         "",
         f"Map: {info['frames']} frames, {info['keyframes']} keyframes, {info['motion_words']} motion words, "
-        f"{info['vocabulary_words']} BoLCF words, {info['bytes'] / 1e6:.1f} MB.",
+        f"{info['vocabulary_words']} BoLCF words, {info['bytes'] / 1e6:.1f} MB"
+        + (f" (the vocabulary file it references: {info['vocabulary_bytes'] / 1e6:.1f} MB more)."
+           if info.get("vocabulary_bytes") else "."),
         "",
         f"Tasks: {ev['tasks']} queries with {ev['boxes']} change boxes.",
         "",

@@ -2,6 +2,7 @@
 built-in extractor on real images, the map-building and localize commands."""
 import json
 import os
+import shutil
 import subprocess
 
 import numpy as np
@@ -186,6 +187,20 @@ def test_cli_vocab_map_build_localize(cli, shared_data, tmp_path):
     res = json.loads(r.stdout)["results"]
     assert len(res) == 5 and res[0]["frame"] == 20
     assert all(res[i]["distance"] <= res[i + 1]["distance"] for i in range(4))
+    # Moved without its vocabulary: one line naming the file and how to give it; given, it works.
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    m2 = str(moved / "map.cdmap")
+    shutil.copy(m, m2)
+    r = subprocess.run([cli, "localize", "--map", m2, "--image", str(img)], capture_output=True, text=True)
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1
+    assert "vocab.cdvoc" in r.stderr and "--vocabulary" in r.stderr
+    r = subprocess.run([cli, "localize", "--map", m2, "--vocabulary", vocab, "--image", str(img), "--json", "-"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and json.loads(r.stdout)["results"][0]["frame"] == 20
+    r = subprocess.run([cli, "map", "info", m2, "--json", "-"], capture_output=True, text=True)
+    assert r.returncode == 0 and "warning" in r.stderr
+    assert json.loads(r.stdout)["vocabulary"]["found"] is False
     # Without a vocabulary the map trains its own and says so.
     r = subprocess.run([cli, "map", "build", "--sequence", str(k2), "--out", m], capture_output=True, text=True)
     assert r.returncode == 0 and "trained on the map" in r.stderr

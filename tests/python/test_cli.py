@@ -1,5 +1,6 @@
 """The `changedet` program's contract (INTERFACES.md): exit codes, --help, JSON."""
 import json
+import os
 import subprocess
 
 import changedet as cd
@@ -43,6 +44,8 @@ def test_map_info_json(cli, tmp_path):
         assert key in j
     assert j["frames"] == 12 and j["parameters"]["R"] == 10
     assert {"name": "blob", "bytes": 100} in j["sections"]
+    # No vocabulary in this map: nothing referenced outside it.
+    assert j["bytes"] == os.path.getsize(path) and j["vocabulary_bytes"] == 0 and j["vocabulary"]["stored"] == "none"
 
 
 def test_map_info_runtime_error_exits_1_with_one_line(cli, tmp_path):
