@@ -33,7 +33,7 @@ for s in "${sets[@]}"; do
     else
       "$CLI" map build --sequence "$data" --out "$map" >"$map.log" 2>&1
     fi
-    "$CLI" map info "$map" --json "$map.info.json"
+    "$CLI" map info "$map" --json "$map.info.json" >/dev/null
     "$CLI" evaluate --dataset "$data" --map "$map" --json "$map.eval.json" >/dev/null 2>"$map.eval.log"
     /usr/bin/python3 - "$map.eval.json" "$map.info.json" "$name" "$label" <<'PY'
 import json, sys
