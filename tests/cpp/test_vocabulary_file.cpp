@@ -94,7 +94,7 @@ TEST_CASE("vocabulary file: 8-bit centroids are within half a step of the float 
   CHECK(cv::norm(q2.exemplars(), q.exemplars(), cv::NORM_INF) <= 1e-6);
 }
 
-TEST_CASE("vocabulary file: one shared copy per content hash; float32 used in place from the mapping") {
+TEST_CASE("vocabulary file: one shared copy per content hash, float32 used in place from the mapping") {
   const std::string dir = test::temp_dir("vocabulary_file_share");
   const Vocabulary v = small_vocabulary(200, 3);
   save_vocabulary_file(dir + "/a.vocab", v, LocalFeatureOptions{}, VocabularyEncoding::Float32);
@@ -121,7 +121,7 @@ TEST_CASE("vocabulary file: one shared copy per content hash; float32 used in pl
   CHECK_THROWS_WITH(open_vocabulary_file(dir + "/not.vocab"), Catch::Contains("not.vocab") && Catch::Contains("bolcf.vocabulary"));
 }
 
-TEST_CASE("vocabulary file: a map referencing its vocabulary round-trips; mismatch and missing file name both") {
+TEST_CASE("vocabulary file: a map referencing its vocabulary round-trips, mismatch and missing file name both") {
   const std::string& dataset = test::facade_dataset();
   const auto seq = Sequence::Open(dataset);
   const std::string dir = test::temp_dir("vocabulary_file_ref");
