@@ -9,6 +9,7 @@
 
 #include "changedet/changedet.hpp"
 #include "cli.hpp"
+#include "sequence_flags.hpp"
 
 namespace changedet::cli {
 namespace {
@@ -72,7 +73,7 @@ int run_stream(const Args& a, const ChangeDetector& det, const DetectOptions& op
     }
   }
   if (a.has("no-odometry")) so.use_odometry = false;
-  const auto seq = Sequence::Open(a.get("stream"));
+  const auto seq = open_sequence(a.get("stream"), a);
   if (seq->empty()) throw IoError(a.get("stream") + ": the stream has no frames");
   if (seq->intrinsics() && seq->intrinsics()->valid()) so.camera = *seq->intrinsics();
   // The sequence's time stamps when they increase (folders without times: frame numbers).
@@ -141,7 +142,7 @@ int run(const Args& a) {
     opt.exclusion = a.get_int("exclusion");
   }
   if (a.has("stream")) return run_stream(a, det, opt);
-  for (const char* stream_only : {"json-lines", "localize-only", "references", "no-odometry"})
+  for (const char* stream_only : {"json-lines", "localize-only", "references", "no-odometry", "topic", "pose-topic"})
     if (a.has(stream_only)) throw UsageError(std::string("--") + stream_only + " needs --stream");
   std::string img_path = a.get("image");
   std::vector<Box> gt_boxes;
@@ -216,7 +217,9 @@ const Register reg({"detect",
                       "filter's posterior contradicts its top-1), 'posterior', 'single'",
                       "", false},
                      {"no-odometry", "", "with --stream: no visual odometry (the map's speed prior alone moves the belief)",
-                      "", false}},
+                      "", false},
+                     kTopicOption,
+                     kPoseTopicOption},
                     0,
                     {},
                     run});

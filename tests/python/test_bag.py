@@ -177,3 +177,25 @@ def test_bad_bags(town, tmp_path, tried):
     seq = cd.Sequence.open(str(step))
     tried.rejects("Sequence.load_image (bag)", "step 100 for a 320-pixel bgr8 row", cd.IoError, "step 100 is less",
                   lambda: seq.load_image(0))
+
+
+def test_detect_stream_from_a_bag_equals_the_folder(town, tmp_path):
+    """The online detector takes a bag as its stream: the bag of the folder's own JPEG bytes gives
+    the folder's localization and change scores frame by frame."""
+    exe, data, bags = town
+    m = tmp_path / "town.map"
+    assert run(exe, "map", "build", "--sequence", data, "--out", m).returncode == 0
+    out = {}
+    for name, source in (("folder", data), ("bag", bags["file"])):
+        out[name] = tmp_path / f"{name}.jsonl"
+        r = run(exe, "detect", "--map", m, "--stream", source, "--json-lines", out[name], "--no-odometry")
+        assert r.returncode == 0, r.stderr
+    folder = [json.loads(x) for x in out["folder"].read_text().splitlines()]
+    bag = [json.loads(x) for x in out["bag"].read_text().splitlines()]
+    assert len(bag) == len(folder) == 60
+    for a, b in zip(folder, bag):
+        for key in ("index", "timestamp", "localization", "confidence", "lost", "references", "regions"):
+            assert a[key] == b[key], key
+        assert [f["likelihood"] for f in a["features"]] == [f["likelihood"] for f in b["features"]]
+    r = run(exe, "detect", "--map", m, "--stream", bags["file"], "--topic", "/nope", "--json-lines", "-")
+    assert r.returncode == 1 and "/nope" in r.stderr
