@@ -179,3 +179,43 @@ TEST_CASE("concurrent section reads of a freshly opened map file", "[concurrency
   REQUIRE(errors == 0);
   REQUIRE(mismatches == 0);
 }
+
+TEST_CASE("streams in two threads on one loaded map give exactly the serial streams", "[concurrency][stream]") {
+  // DetectionStream (issue #15): one stream per robot, any number on one map; each push
+  // serialised by the stream's own mutex, the map's queries shared.
+  const ChangeDetector det = ChangeDetector::load(test::facade_map_path());
+  const auto seq = Sequence::Open(test::facade_dataset());
+  const std::size_t frames = 6;
+  const std::size_t starts[2] = {10, 60};
+  const auto run = [&](std::size_t start) {
+    DetectionStream s(det);
+    std::vector<StreamFrame> out;
+    for (std::size_t i = 0; i < frames; ++i)
+      out.push_back(s.push(seq->load_image(start + i), static_cast<double>(start + i)));
+    return out;
+  };
+  std::vector<StreamFrame> serial[2] = {run(starts[0]), run(starts[1])};
+  std::vector<StreamFrame> parallel[2];
+  std::thread a([&] { parallel[0] = run(starts[0]); });
+  std::thread b([&] { parallel[1] = run(starts[1]); });
+  a.join();
+  b.join();
+  for (int k = 0; k < 2; ++k)
+    for (std::size_t i = 0; i < frames; ++i) {
+      const StreamFrame &x = serial[k][i], &y = parallel[k][i];
+      REQUIRE(x.localization.size() == y.localization.size());
+      for (std::size_t j = 0; j < x.localization.size(); ++j) {
+        REQUIRE(x.localization[j].frame == y.localization[j].frame);
+        REQUIRE(x.localization[j].weight == y.localization[j].weight);
+      }
+      REQUIRE(x.detection.references == y.detection.references);
+      require_same_scores(x.detection.features, y.detection.features);
+    }
+  // One stream pushed from two threads: every frame lands once, in some order.
+  DetectionStream shared(det);
+  std::thread c([&] { for (std::size_t i = 0; i < 3; ++i) shared.push(seq->load_image(20 + i)); });
+  std::thread d([&] { for (std::size_t i = 0; i < 3; ++i) shared.push(seq->load_image(30 + i)); });
+  c.join();
+  d.join();
+  REQUIRE(shared.frames() == 6);
+}
