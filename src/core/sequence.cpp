@@ -28,16 +28,20 @@ bool is_image_file(const fs::path& p) {
          e == ".tif" || e == ".tiff";
 }
 
-std::vector<std::string> list_images(const fs::path& dir) {
+}  // namespace
+
+std::vector<std::string> list_image_files(const std::string& dir) {
   std::vector<std::string> out;
   std::error_code ec;
   for (fs::directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
     if (it->is_regular_file(ec) && is_image_file(it->path())) out.push_back(it->path().string());
   }
-  CHANGEDET_IO_CHECK(!ec, dir.string() << ": cannot list folder: " << ec.message());
+  CHANGEDET_IO_CHECK(!ec, dir << ": cannot list folder: " << ec.message());
   std::sort(out.begin(), out.end());
   return out;
 }
+
+namespace {
 
 // Parses all whitespace-separated numbers of a line; false when a token is not a number.
 bool parse_numbers(const std::string& line, std::vector<double>& out) {
@@ -322,7 +326,7 @@ SequenceFolder::SequenceFolder(const std::string& dir) : ImageFileSequence(dir) 
   const fs::path root(dir);
   std::error_code ec;
   CHANGEDET_IO_CHECK(fs::is_directory(root / "images", ec), dir << ": no images/ folder");
-  const auto files = list_images(root / "images");
+  const auto files = list_image_files((root / "images").string());
   for (std::size_t i = 0; i < files.size(); ++i) {
     Frame f;
     f.index = static_cast<int>(i);
@@ -350,7 +354,7 @@ KittiSequence::KittiSequence(const std::string& dir) : ImageFileSequence(dir) {
   fs::path images = root / "image_0";
   if (!fs::is_directory(images, ec)) images = root / "image_l";
   CHANGEDET_IO_CHECK(fs::is_directory(images, ec), dir << ": no image_0/ or image_l/ folder");
-  const auto files = list_images(images);
+  const auto files = list_image_files(images.string());
   // times.txt (optional): one time stamp in seconds a line, one line an image. It used to be
   // read with `>>`, which stopped silently at the first bad line, and any count mismatch fell
   // back to frame numbers: a wrong time base nobody was told about.

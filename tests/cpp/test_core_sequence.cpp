@@ -152,3 +152,13 @@ TEST_CASE("video file: frames decoded on demand, in order and by seeking", "[cor
   REQUIRE(mean_at(9) == Approx(180).margin(3));
   REQUIRE(mean_at(4) == Approx(80).margin(3));
 }
+
+TEST_CASE("list_image_files: image files of a folder by name, any extension case", "[core][sequence]") {
+  const std::string dir = test::temp_dir("list_image_files");
+  for (const char* name : {"b.PNG", "a.jpg", "c.jpeg", "notes.txt", "d.tiff"}) std::ofstream(dir + "/" + name) << "x";
+  std::filesystem::create_directories(dir + "/sub.png");  // a folder, not a file
+  const std::vector<std::string> files = list_image_files(dir);
+  REQUIRE(files == std::vector<std::string>{dir + "/a.jpg", dir + "/b.PNG", dir + "/c.jpeg", dir + "/d.tiff"});
+  REQUIRE(list_image_files(dir + "/sub.png").empty());
+  REQUIRE_THROWS_AS(list_image_files(dir + "/absent"), IoError);
+}

@@ -365,3 +365,15 @@ TEST_CASE("read_options_file takes SPEC names and refuses typos", "[facade]") {
   REQUIRE_THROWS_WITH(set_option(s, "motion_prior", "2"), Catch::Contains("0 or 1"));
   REQUIRE_THROWS_WITH(set_option(s, "nope", "1"), Catch::Contains("nope"));
 }
+
+TEST_CASE("nearest_keyframe and nearest_keyframes: nearest by view index, the earlier on a tie", "[facade]") {
+  const std::vector<int> kf = {0, 10, 20};
+  REQUIRE(ChangeDetector::nearest_keyframe(-3, kf) == 0);
+  REQUIRE(ChangeDetector::nearest_keyframe(4, kf) == 0);
+  REQUIRE(ChangeDetector::nearest_keyframe(5, kf) == 0);  // tie: the earlier
+  REQUIRE(ChangeDetector::nearest_keyframe(6, kf) == 10);
+  REQUIRE(ChangeDetector::nearest_keyframe(20, kf) == 20);
+  REQUIRE(ChangeDetector::nearest_keyframe(99, kf) == 20);
+  REQUIRE(ChangeDetector::nearest_keyframes({{6, 0}, {14, 0}, {4, 0}, {26, 0}}, kf) == std::vector<int>{10, 0, 20});
+  REQUIRE(ChangeDetector::nearest_keyframes({{6, 0}}, {}).empty());
+}

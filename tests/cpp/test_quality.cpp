@@ -172,7 +172,7 @@ TEST_CASE("the stream with single-frame references equals detect frame by frame"
   StreamOptions so;
   so.references = StreamReferences::SingleFrame;
   DetectionStream stream(det, so);
-  const auto files = stream_detail::image_files(p.dir + "/query");
+  const auto files = list_image_files(p.dir + "/query");
   REQUIRE(files.size() == 160);
   for (std::size_t i = 40; i < 46; ++i) {
     const cv::Mat img = read_image_file(files[i], cv::IMREAD_COLOR);
@@ -203,7 +203,7 @@ TEST_CASE("the stream refuses bad frames and keeps its state", "[stream][sim]") 
   StreamOptions so;
   so.detect_changes = false;
   DetectionStream stream(det, so);
-  const auto files = stream_detail::image_files(p.dir + "/query");
+  const auto files = list_image_files(p.dir + "/query");
   for (std::size_t i = 0; i < 5; ++i) stream.push(read_image_file(files[i], cv::IMREAD_COLOR), 10.0 + i);
   const std::vector<double> belief = stream.filter().posterior();
   REQUIRE(stream.frames() == 5);

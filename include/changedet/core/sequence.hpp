@@ -215,6 +215,10 @@ class ReadableFrames : public Sequence {
 /// The sequence readers and the CLI read images through it.
 cv::Mat read_image_file(const std::string& path, int imread_flags = 1 /*cv::IMREAD_COLOR*/);
 
+/// The image files (png, jpg, jpeg, pgm, ppm, bmp, tif, tiff; any case) of a folder, sorted by
+/// path. Throws IoError when the folder cannot be listed.
+std::vector<std::string> list_image_files(const std::string& dir);
+
 /// Reads a poses.txt (12 numbers a line). Throws IoError naming file and line.
 std::vector<Pose> read_poses_file(const std::string& file);
 /// Writes poses.txt atomically.

@@ -495,17 +495,23 @@ class ChangeDetector {
   /// Each retrieved frame replaced by its nearest frame of `keyframes` (sorted ascending)
   /// by view index, the earlier one on a tie; duplicates removed, order kept.
   static std::vector<int> nearest_keyframes(const std::vector<QueryResult>& retrieved, const std::vector<int>& keyframes) {
-    const std::vector<int>& kf = keyframes;
     std::vector<int> out;
     std::set<int> seen;
+    if (keyframes.empty()) return out;
     for (const auto& q : retrieved) {
-      if (kf.empty()) break;
-      const auto it = std::lower_bound(kf.begin(), kf.end(), q.frame);
-      int best = it == kf.end() ? kf.back() : *it;
-      if (it != kf.begin() && (it == kf.end() || q.frame - *(it - 1) <= *it - q.frame)) best = *(it - 1);
+      const int best = nearest_keyframe(q.frame, keyframes);
       if (seen.insert(best).second) out.push_back(best);
     }
     return out;
+  }
+
+  /// The frame of `keyframes` (sorted ascending, not empty) nearest to `frame` by view index,
+  /// the earlier one on a tie.
+  static int nearest_keyframe(int frame, const std::vector<int>& keyframes) {
+    const auto it = std::lower_bound(keyframes.begin(), keyframes.end(), frame);
+    if (it == keyframes.end()) return keyframes.back();
+    if (it != keyframes.begin() && frame - *(it - 1) <= *it - frame) return *(it - 1);
+    return *it;
   }
 
   /// Whether a map frame may be used by a query with these options (outside its exclusion).

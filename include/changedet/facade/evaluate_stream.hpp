@@ -98,21 +98,6 @@ struct StreamEvaluationReport {
 
 namespace stream_detail {
 
-// Image files of a folder (png, jpg, jpeg, bmp, tif, tiff), sorted by name.
-inline std::vector<std::string> image_files(const std::string& dir) {
-  std::vector<std::string> out;
-  std::error_code ec;
-  for (const auto& e : std::filesystem::directory_iterator(dir, ec)) {
-    std::string ext = e.path().extension().string();
-    std::transform(ext.begin(), ext.end(), ext.begin(), [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
-    if (ext == ".png" || ext == ".jpg" || ext == ".jpeg" || ext == ".bmp" || ext == ".tif" || ext == ".tiff")
-      out.push_back(e.path().string());
-  }
-  CHANGEDET_IO_CHECK(!ec, dir << ": cannot list (" << ec.message() << ")");
-  std::sort(out.begin(), out.end());
-  return out;
-}
-
 struct Traversal {
   std::string name;
   std::vector<std::string> images;
@@ -130,7 +115,7 @@ inline Traversal traversal_of(const std::string& dataset_dir, int exclusion) {
   std::error_code ec;
   if (fs::is_directory(q, ec) && fs::is_regular_file(qp, ec)) {
     t.name = q.string();
-    t.images = image_files(q.string());
+    t.images = list_image_files(q.string());
     const std::vector<Pose> poses = read_poses_file(qp.string());
     CHANGEDET_IO_CHECK(poses.size() == t.images.size(),
                        qp.string() << ": " << poses.size() << " poses for " << t.images.size() << " query images");
@@ -314,7 +299,7 @@ inline StreamEvaluationReport evaluate_stream(const ChangeDetector& detector, co
   for (std::size_t t = 0; t < tasks.tasks.size(); ++t) {
     const std::filesystem::path q = std::filesystem::path(dataset_dir) / tasks.tasks[t].query;
     const std::string dir = q.parent_path().string();
-    if (!listings.count(dir)) listings[dir] = stream_detail::image_files(dir);
+    if (!listings.count(dir)) listings[dir] = list_image_files(dir);
     const auto& files = listings[dir];
     const auto it = std::find(files.begin(), files.end(), q.string());
     const std::size_t at = it == files.end() ? 0 : static_cast<std::size_t>(it - files.begin());

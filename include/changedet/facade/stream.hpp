@@ -126,8 +126,7 @@ class DetectionStream {
     const DetectOptions& d = frame_options.detect ? *frame_options.detect : options_.detect;
     const bool detect_changes = frame_options.detect_changes.value_or(options_.detect_changes);
     CHANGEDET_CHECK(d.top_r >= 0, "DetectionStream::push: DetectOptions.top_r must be >= 0, got " << d.top_r);
-    CHANGEDET_CHECK(!image.empty(), "DetectionStream::push: frame " << index_ << " is empty");
-    check_image(image, "DetectionStream frame", 16);
+    check_image(image, "DetectionStream::push: frame " + std::to_string(index_), 16);
     CHANGEDET_CHECK(frame_size_.empty() || image.size() == frame_size_,
                     "DetectionStream::push: frame " << index_ << " is " << image.cols << "x" << image.rows
                                                     << ", the stream's frames are " << frame_size_.width << "x"
@@ -321,8 +320,7 @@ class DetectionStream {
     std::map<int, double> mass;
     for (std::size_t j = 0; j < belief.size(); ++j) {
       if (belief[j] < peak * 1e-4) continue;
-      const auto near = ChangeDetector::nearest_keyframes({{static_cast<int>(j), 0.0}}, keyframes);
-      mass[near.front()] += belief[j];
+      mass[ChangeDetector::nearest_keyframe(static_cast<int>(j), keyframes)] += belief[j];
     }
     std::vector<std::pair<double, int>> ranked;
     for (const auto& [k, w] : mass) ranked.push_back({w, k});
