@@ -6,6 +6,9 @@
 //                      smoothed.
 #pragma once
 
+#include <cstdint>
+#include <optional>
+#include <string>
 #include <vector>
 
 #include <opencv2/core.hpp>
@@ -42,6 +45,81 @@ cv::Mat background_difference(const cv::Mat& query, const cv::Mat& background, c
 /// tens of grey levels nearly everywhere; a static one only where objects move).
 bool is_static_viewpoint(const std::vector<cv::Mat>& frames, const cv::Mat& median, double max_mean_difference = 12.0,
                          double* mean_difference = nullptr);
+
+// ---- A static camera's background model (kept in the map) ------------------------------
+
+struct BackgroundModelOptions {
+  bool enabled = true;               ///< build_map makes one when the map is one static viewpoint
+  int frames = 60;                   ///< map frames it is made from, evenly spaced
+  /// One static viewpoint: the frames' typical_difference from their median is at most this
+  /// (grey levels; static cameras measured 0-2.6, moving ones 12-30: docs/scoring.md).
+  double max_typical_difference = 6.0;
+  int max_side = 640;                ///< stored at most this many pixels on its longer side
+  double noise_floor = 3.0;          ///< grey levels added to each pixel's spread
+  double sigma = 2.0;                ///< Gaussian smoothing of the normalised difference, map pixels
+  float blob_threshold = 4.0f;       ///< change regions: connected pixels of evidence >= this
+  int blob_min_area = 16;            ///< and at least this many of them (pixels at the query's size)
+  double weight = 8.0;               ///< bits of score per unit of evidence (facade: score = verified + weight * evidence)
+  /// Cast shadows are not changes: a pixel darker than the background by a ratio in
+  /// [shadow_min_ratio, shadow_max_ratio] whose neighbourhood keeps the background's texture
+  /// (local correlation >= shadow_correlation, or both flat) keeps shadow_weight of its
+  /// evidence. shadow_weight 1 turns this off.
+  double shadow_min_ratio = 0.35, shadow_max_ratio = 0.9, shadow_correlation = 0.6, shadow_weight = 0.25;
+  void check() const;
+};
+
+/// What a static camera's map frames show at each pixel: the per-pixel median and the
+/// per-pixel spread (1.4826 x the median absolute deviation), so a query pixel's change
+/// evidence is its difference from the median in units of that pixel's own variation (a
+/// swaying tree or a busy road needs a larger difference than a wall). One model per map.
+class BackgroundModel {
+ public:
+  static constexpr const char* kSection = "image_difference.background";
+  /// A model from the frames (grey or BGR uint8, one size, at least 2), or nothing when they
+  /// are not one static viewpoint (typical_difference > options.max_typical_difference);
+  /// `difference` receives the test's value.
+  static std::optional<BackgroundModel> Create(const std::vector<cv::Mat>& frames,
+                                               const BackgroundModelOptions& options = {},
+                                               double* difference = nullptr);
+  /// Reads a model written by bytes(); IoError (naming `context`) on a corrupt one.
+  static BackgroundModel Read(const std::uint8_t* data, std::size_t size, const std::string& context);
+  std::vector<std::uint8_t> bytes() const;
+
+  cv::Size image_size() const { return image_size_; }  ///< the frames' size (the map's)
+  const cv::Mat& median() const { return median_; }    ///< CV_8U, at most max_side
+  const cv::Mat& spread() const { return spread_; }    ///< CV_32F grey levels, same size
+  int frames() const { return frames_; }
+
+  /// Whether frames still show this viewpoint (typical_difference within the bound).
+  bool matches(const std::vector<cv::Mat>& frames, double max_typical_difference) const;
+
+  /// Change evidence of a query (any size; grey or BGR uint8), CV_32F at the query's size:
+  /// |q - median - offset| / (spread + noise_floor), smoothed by sigma, where offset is the
+  /// median of q - median over the image (a global brightness change is not a change).
+  cv::Mat evidence(const cv::Mat& query, const BackgroundModelOptions& options = {}) const;
+
+ private:
+  cv::Size image_size_;
+  cv::Mat median_, spread_;
+  int frames_ = 0;
+};
+
+/// A connected area of a change-evidence map at or above a threshold.
+struct ChangeBlob {
+  Box box;            ///< pixels of the map, x1/y1 exclusive
+  cv::Point2f peak;   ///< where the evidence is highest
+  float peak_value = 0;
+  int area = 0;       ///< pixels
+};
+/// The 8-connected blobs of `evidence` (CV_32F) >= threshold with at least min_area pixels,
+/// highest peak first.
+std::vector<ChangeBlob> change_blobs(const cv::Mat& evidence, float threshold, int min_area);
+
+/// How much frames differ from their median where most of them agree: the mean over the
+/// frames of the median over pixels of |frame - median| (grey levels). Objects passing a
+/// static camera cover a minority of the pixels and leave it near 0; a moving camera's
+/// frames differ nearly everywhere. Frames and median: grey uint8 of one size.
+double typical_difference(const std::vector<cv::Mat>& frames, const cv::Mat& median);
 
 /// Values of a CV_32F map at points (bilinear; points outside are clamped to the border).
 std::vector<float> sample(const cv::Mat& map, const std::vector<cv::Point2f>& points);

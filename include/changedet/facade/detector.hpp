@@ -28,8 +28,10 @@
 #include "changedet/core.hpp"
 #include "changedet/egomotion.hpp"
 #include "changedet/evaluation.hpp"
+#include "changedet/image_difference.hpp"
 #include "changedet/motion_prior.hpp"
 #include "changedet/sbow.hpp"
+#include "changedet/facade/background.hpp"
 #include "changedet/facade/options.hpp"
 
 namespace changedet {
@@ -56,6 +58,8 @@ struct MapBuildStats {
   int vocabulary_words = 0;
   bool vocabulary_trained_on_map = false;
   bool intrinsics_guessed = false;
+  /// The map is one static viewpoint and holds its background model (options.background).
+  bool background_model = false;
   /// Frames left out because their image could not be read (UnreadableFrames::Skip); the
   /// map's frame i is then the i-th readable frame of the sequence.
   std::vector<SkippedFrame> skipped_frames;
@@ -130,6 +134,7 @@ class ChangeDetector {
     Timer total;
     frames_.clear();
     keyframe_features_.clear();
+    background_.reset();
     reader_.reset();
     // A build that throws (bad input, or a progress callback cancelling it) leaves no map.
     localizer_.reset();
@@ -187,6 +192,12 @@ class ChangeDetector {
     extractor_ = std::make_shared<sbow::FeatureExtractor>(projection_, sbow_extractor_options());
     add_keyframe_features(sequence, 0, sequence.size(), progress);
     st.ms["sbow"] = t.lap();
+    // 5. A static camera's background model (nothing for a moving one).
+    background_.reset();
+    if (auto model = facade_detail::background_of(sequence, options_.background))
+      background_ = std::make_shared<const imgdiff::BackgroundModel>(std::move(*model));
+    st.background_model = background_ != nullptr;
+    st.ms["background"] = t.lap();
     std::size_t kf_features = 0;
     for (const auto& [frame, f] : keyframe_features_) kf_features += f.size();
     CHANGEDET_RUNTIME(kf_features > 0, sequence.path() << ": no features in any of the " << keyframe_features_.size()
@@ -230,6 +241,12 @@ class ChangeDetector {
     st.ms["bolcf"] = t.lap();
     add_keyframe_features(sequence, first, n, progress, base - static_cast<int>(first));
     st.ms["sbow"] = t.lap();
+    // New frames of another viewpoint end the map's being one static viewpoint.
+    if (background_ &&
+        !background_->matches(facade_detail::evenly_spaced_frames(sequence, first, n, 10),
+                              options_.background.max_typical_difference))
+      background_.reset();
+    st.background_model = background_ != nullptr;
     st.frames = n;
     st.motion_words = prior_ ? prior_->size() : 0;
     st.vocabulary_words = vocabulary_ ? vocabulary_->size() : 0;
@@ -260,6 +277,8 @@ class ChangeDetector {
     return *localizer_;
   }
   cv::Size image_size() const { return image_size_; }
+  /// The static camera's background model, when the map is one static viewpoint (else null).
+  std::shared_ptr<const imgdiff::BackgroundModel> background_model() const { return background_; }
 
   /// Top-R map frames (best first) for an image (gray or BGR uint8). Thread-safe.
   std::vector<QueryResult> localize(const cv::Mat& image, int top_r = 0, const DetectOptions& options = {}) const {
@@ -321,14 +340,15 @@ class ChangeDetector {
     for (const auto& l : loaded) refs.push_back(&l);
     // The verified scorer also looks where the references expect structure (probe points);
     // the paper's scorers keep SPEC.md's points.
+    std::optional<std::vector<imgdiff::ChangeBlob>> blobs;
     if (r.scorer == Scorer::Verified) {
-      sbow::VerifiedDetection vd = verified_detection(work, query, refs, options.use_motion_prior);
+      sbow::VerifiedDetection vd = verified_detection(work, query, refs, options.use_motion_prior, &blobs);
       r.features = std::move(vd.scores);
       r.verified_stats = vd.stats;
     } else {
       r.features = score_features(query, refs, r.scorer, options.use_motion_prior, &r.score_stats, &r.verified_stats);
     }
-    r.regions = rank_regions(r.features, r.scorer, !refs.empty());
+    r.regions = rank_regions(r.features, r.scorer, !refs.empty(), blobs ? &*blobs : nullptr);
     to_query_pixels(image.size(), r.features, r.regions);
     r.ms["score"] = t.lap();
     r.ms["total"] = r.ms["extract"] + r.ms["score"];
@@ -338,15 +358,37 @@ class ChangeDetector {
   /// The verified scorer on a query (`image` at the map's size, `query` its features):
   /// the points it scores (the query's features, then the probe points when
   /// options().verified.probes) and their scores. Every scorer of an evaluation is compared
-  /// on these points.
+  /// on these points. On a map with a background model (a static camera) the points also
+  /// hold one point at each blob of background evidence, every score adds
+  /// options().background.weight x the evidence at its point, and `blobs` (when given)
+  /// receives the blobs, from which rank_regions makes the regions; without a model `blobs`
+  /// is left empty (nullopt).
   sbow::VerifiedDetection verified_detection(const cv::Mat& image, const sbow::ImageFeatures& query,
                                              const std::vector<const sbow::ImageFeatures*>& refs,
-                                             bool use_motion_prior = true) const {
+                                             bool use_motion_prior = true,
+                                             std::optional<std::vector<imgdiff::ChangeBlob>>* blobs = nullptr) const {
     require_map("verified_detection");
     sbow::ScorerOptions so = options_.scorer;
     so.use_motion_prior = so.use_motion_prior && use_motion_prior && prior_ != nullptr;
-    return sbow::detect_verified(image, query, refs, *extractor_, so.use_motion_prior ? prior_.get() : nullptr, so,
-                                 options_.verified);
+    if (blobs) blobs->reset();
+    if (!background_ || !options_.background.enabled || refs.empty())
+      return sbow::detect_verified(image, query, refs, *extractor_, so.use_motion_prior ? prior_.get() : nullptr, so,
+                                   options_.verified);
+    const cv::Mat evidence = background_->evidence(image, options_.background);
+    std::vector<imgdiff::ChangeBlob> found =
+        imgdiff::change_blobs(evidence, options_.background.blob_threshold, options_.background.blob_min_area);
+    const std::vector<Keypoint> peaks = facade_detail::blob_peak_keypoints(found, image.size());
+    const sbow::ImageFeatures points = facade_detail::with_points(query, image, peaks, *extractor_);
+    sbow::VerifiedDetection vd = sbow::detect_verified(image, points, refs, *extractor_,
+                                                       so.use_motion_prior ? prior_.get() : nullptr, so, options_.verified);
+    vd.probes += peaks.size();
+    std::vector<cv::Point2f> at;
+    for (const auto& k : vd.points.keypoints) at.emplace_back(k.x, k.y);
+    const std::vector<float> e = imgdiff::sample(evidence, at);
+    for (std::size_t i = 0; i < vd.scores.size(); ++i)
+      vd.scores[i].likelihood += static_cast<float>(options_.background.weight * e[i]);
+    if (blobs) *blobs = std::move(found);
+    return vd;
   }
 
   /// Scores extracted query features against loaded reference keyframes with `scorer`
@@ -384,14 +426,19 @@ class ChangeDetector {
   /// kRegionPeakBonus, so the most likely changes listed first are distinct regions, each
   /// named once, before any second feature of a region (features keep their order; only
   /// likelihoods change).
+  /// `blobs` (the verified scorer's on a map with a background model, see
+  /// verified_detection) make the verified scorer's regions instead of grouping the points.
   static constexpr float kRegionPeakBonus = 1000.0f;
   std::vector<sbow::ChangeRegion> rank_regions(std::vector<sbow::FeatureScore>& scores, Scorer scorer,
-                                               bool has_references) const {
+                                               bool has_references,
+                                               const std::vector<imgdiff::ChangeBlob>* blobs = nullptr) const {
     if (!has_references) return {};
     std::vector<sbow::ChangeRegion> regions;
     if (scorer == Scorer::Verified) {
-      regions = sbow::group_regions(scores, image_size_, options_.regions);
+      regions = blobs ? facade_detail::blob_regions(*blobs, scores, options_.background.weight)
+                      : sbow::group_regions(scores, image_size_, options_.regions);
       for (const auto& g : regions) {
+        if (g.members.empty()) continue;
         int peak = g.members.front();
         for (int i : g.members)
           if (scores[i].likelihood > scores[peak].likelihood) peak = i;
@@ -564,6 +611,7 @@ class ChangeDetector {
     std::vector<sbow::ImageFeatures> kfs;
     for (int f : keyframes()) kfs.push_back(keyframe_features(f));
     sbow::save_keyframes(w, projection_, kfs);
+    if (background_) w.add_section(imgdiff::BackgroundModel::kSection, background_->bytes());
     w.write(path);
   }
 
@@ -646,6 +694,16 @@ class ChangeDetector {
     d.extractor_ = std::make_shared<sbow::FeatureExtractor>(d.projection_, d.sbow_extractor_options());
     for (int k : d.keyframes())
       CHANGEDET_IO_CHECK(d.store_->has(k), path << ": keyframe " << k << " has no stored features");
+    if (reader->has_section(imgdiff::BackgroundModel::kSection)) {
+      const auto bv = reader->view(imgdiff::BackgroundModel::kSection);
+      auto model = std::make_shared<const imgdiff::BackgroundModel>(imgdiff::BackgroundModel::Read(
+          bv.data, bv.size, path + ": section '" + imgdiff::BackgroundModel::kSection + "'"));
+      CHANGEDET_IO_CHECK(model->image_size() == d.image_size_,
+                         path << ": the background model is of " << model->image_size().width << "x"
+                              << model->image_size().height << " images, the map's are " << d.image_size_.width << "x"
+                              << d.image_size_.height);
+      d.background_ = std::move(model);
+    }
     d.reader_ = std::move(reader);
     return d;
   }
@@ -778,6 +836,7 @@ class ChangeDetector {
   std::map<int, sbow::ImageFeatures> keyframe_features_;
   std::shared_ptr<MapFileReader> reader_;
   std::shared_ptr<sbow::KeyframeStore> store_;
+  std::shared_ptr<const imgdiff::BackgroundModel> background_;
 };
 
 }  // namespace changedet

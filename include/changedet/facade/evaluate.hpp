@@ -461,7 +461,8 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
     // features and the probe points of the verified scorer.
     const auto tv = std::chrono::steady_clock::now();
     const cv::Mat work = detector.to_map_size(img);
-    sbow::VerifiedDetection verified = detector.verified_detection(work, q, ref_features);
+    std::optional<std::vector<imgdiff::ChangeBlob>> blobs;
+    sbow::VerifiedDetection verified = detector.verified_detection(work, q, ref_features, true, &blobs);
     const double verified_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - tv).count();
     const sbow::ImageFeatures& points = verified.points;
     probe_counts[ti] = verified.probes;
@@ -499,7 +500,8 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
           sc[i].likelihood = v[i];
         }
       }
-      std::vector<sbow::ChangeRegion> regions = detector.rank_regions(sc, grouping, !ref_features.empty());
+      std::vector<sbow::ChangeRegion> regions = detector.rank_regions(
+          sc, grouping, !ref_features.empty(), grouping == Scorer::Verified && blobs ? &*blobs : nullptr);
       detector.to_query_pixels(img.size(), sc, regions);
       run.features[ti] = eval_detail::to_scored(sc);
       run.regions[ti] = eval_detail::to_scored(regions);

@@ -12,6 +12,7 @@
 #include "changedet/bolcf.hpp"
 #include "changedet/core.hpp"
 #include "changedet/egomotion.hpp"
+#include "changedet/image_difference.hpp"
 #include "changedet/motion_prior.hpp"
 #include "changedet/sbow.hpp"
 
@@ -71,6 +72,10 @@ struct ChangeDetectorOptions {
   Scorer scorer_kind = Scorer::Verified;   ///< which scorer detect uses
   sbow::VerifiedScorerOptions verified;    ///< the verified scorer's parameters
   sbow::RegionOptions regions;             ///< grouping scored features into change regions
+  /// A static camera's background model: made by build_map when the map's frames are one
+  /// static viewpoint, kept in the map, and then part of the default scorer's evidence and
+  /// the source of its change regions (docs/scoring.md, "Static cameras").
+  imgdiff::BackgroundModelOptions background;
   bool learn_motion_prior = true;      ///< false: build without a prior (ablation)
   /// Used when the sequence has no calib.txt: fx = fy = focal_guess * image width.
   double focal_guess = 0.8;
@@ -88,6 +93,7 @@ struct ChangeDetectorOptions {
     scorer.check();
     verified.check();
     regions.check();
+    background.check();
     CHANGEDET_CHECK(bits >= 16 && bits <= 256, "bits (B) must be in [16, 256], got " << bits);
     CHANGEDET_CHECK(focal_guess > 0 && std::isfinite(focal_guess), "focal_guess must be > 0, got " << focal_guess);
   }
@@ -126,7 +132,10 @@ struct ChangeDetectorOptions {
 /// (verified | default | paper | paper_noprior | random), the verified scorer's
 /// verified_<field> (ratio, max_match_bits, min_inliers, epipolar, flow_neighbours,
 /// search_radius, max_search_radius, scale_tolerance, support_radius, support_neighbours,
-/// support_weight) and region_<field> (min_score, link, box_margin). Throws
+/// support_weight), region_<field> (min_score, link, box_margin) and the static camera's
+/// background_<field> (enabled, frames, max_typical_difference, max_side, noise_floor, sigma,
+/// blob_threshold, blob_min_area, weight, shadow_min_ratio, shadow_max_ratio,
+/// shadow_correlation, shadow_weight). Throws
 /// std::invalid_argument naming the key or value.
 inline void set_option(ChangeDetectorOptions& o, const std::string& key, const std::string& value) {
   const auto number = [&]() {
@@ -203,6 +212,19 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
   else if (key == "region_min_score") o.regions.min_score = static_cast<float>(number());
   else if (key == "region_link") o.regions.link = number();
   else if (key == "region_box_margin") o.regions.box_margin = number();
+  else if (key == "background_enabled") o.background.enabled = flag();
+  else if (key == "background_frames") o.background.frames = integer();
+  else if (key == "background_max_typical_difference") o.background.max_typical_difference = number();
+  else if (key == "background_max_side") o.background.max_side = integer();
+  else if (key == "background_noise_floor") o.background.noise_floor = number();
+  else if (key == "background_sigma") o.background.sigma = number();
+  else if (key == "background_blob_threshold") o.background.blob_threshold = static_cast<float>(number());
+  else if (key == "background_blob_min_area") o.background.blob_min_area = integer();
+  else if (key == "background_weight") o.background.weight = number();
+  else if (key == "background_shadow_min_ratio") o.background.shadow_min_ratio = number();
+  else if (key == "background_shadow_max_ratio") o.background.shadow_max_ratio = number();
+  else if (key == "background_shadow_correlation") o.background.shadow_correlation = number();
+  else if (key == "background_shadow_weight") o.background.shadow_weight = number();
   else if (key == "motion_prior") o.learn_motion_prior = o.scorer.use_motion_prior = flag();
   else if (key == "skip_prior_on_anomaly_keyframes") o.scorer.skip_prior_on_anomaly_keyframes = flag();
   else if (key == "keyframe_mode") {
