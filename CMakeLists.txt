@@ -31,6 +31,12 @@ find_package(flann CONFIG REQUIRED)
 find_package(Threads REQUIRED)
 # ROS 1 bags as a Sequence kind (docs/bags.md): Debian's librosbag-storage-dev.
 find_package(RosbagStorage REQUIRED)
+# ROS 2 bags (docs/bags.md): MCAP chunks through Debian's libzstd-dev and liblz4-dev, rosbag2's
+# .db3 files through libsqlite3-dev.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(ZSTD REQUIRED IMPORTED_TARGET libzstd)
+pkg_check_modules(LZ4 REQUIRED IMPORTED_TARGET liblz4)
+find_package(SQLite3 REQUIRED)
 
 add_compile_options(-Wall -Wextra)
 if(CHANGEDET_NATIVE)

@@ -10,6 +10,7 @@ packages=(
   python3-pandas python3-tqdm python3-nbclient python3-nbformat python3-ipykernel
   opencv-doc libonnx-testdata python3-opencv
   librosbag-storage-dev libroscpp-core-dev
+  libzstd-dev liblz4-dev libsqlite3-dev python3-lz4
   python3-rosbag python3-sensor-msgs python3-nav-msgs python3-geometry-msgs
 )
 if [ "${CHANGEDET_WITH_CLANG:-0}" = 1 ]; then

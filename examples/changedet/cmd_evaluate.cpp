@@ -30,7 +30,7 @@ int run(const Args& a) {
   const std::string dataset = a.get("dataset");
   // A ROS bag as the dataset: the map's frames come from it, the queries from the folder of
   // the tasks file (docs/bags.md).
-  const bool bag = BagSequence::Detect(dataset);
+  const bool bag = BagSequence::Detect(dataset) || Ros2BagSequence::Detect(dataset);
   if (bag && !a.has("tasks")) throw UsageError("--dataset " + dataset + " is a ROS bag: name the tasks with --tasks FILE");
   const std::string tasks_file = a.has("tasks") ? a.get("tasks") : dataset + "/tasks.json";
   const SequenceOptions sequence_options = sequence_options_from_args(a, dataset);

@@ -20,7 +20,8 @@ inline SequenceOptions sequence_options_from_args(const Args& a, const std::stri
   o.topic = a.get("topic");
   o.pose_topic = a.get("pose-topic");
   for (const char* name : {"topic", "pose-topic"})
-    if (a.has(name) && !BagSequence::Detect(path)) throw UsageError(std::string("--") + name + ": " + path + " is not a ROS bag");
+    if (a.has(name) && !BagSequence::Detect(path) && !Ros2BagSequence::Detect(path))
+      throw UsageError(std::string("--") + name + ": " + path + " is not a ROS bag");
   return o;
 }
 

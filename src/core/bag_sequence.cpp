@@ -20,15 +20,14 @@
 #include <dlfcn.h>
 #include <link.h>
 
-#include <Eigen/Geometry>
 #include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
 
 #include <rosbag/bag.h>
 #include <rosbag/exceptions.h>
 #include <rosbag/query.h>
 #include <rosbag/view.h>
 
+#include "bag_common.hpp"
 #include "changedet/core/check.hpp"
 #include "changedet/core/sequence.hpp"
 #include "changedet/core/serialize.hpp"
@@ -325,26 +324,13 @@ struct Msg {
   }
 };
 
-struct PoseSample {
-  double t = 0;
-  Eigen::Vector3d p;
-  Eigen::Quaterniond q;
-};
-
-PoseSample read_pose(const std::vector<std::uint8_t>& bytes, const std::string& type, const std::string& what) {
+bag::PoseSample read_pose(const std::vector<std::uint8_t>& bytes, bag::Kind kind, const std::string& what) {
   Msg m(bytes, what);
-  PoseSample s;
-  s.t = m.stamp();
-  if (type == kOdometry) m.string("child_frame_id");
+  const double t = m.stamp();
+  if (kind == bag::Kind::Odometry) m.string("child_frame_id");
   double v[7];
   for (double& x : v) x = m.f64();
-  for (double x : v) CHANGEDET_IO_CHECK(std::isfinite(x), what << ": non-finite pose");
-  s.p = Eigen::Vector3d(v[0], v[1], v[2]);
-  s.q = Eigen::Quaterniond(v[6], v[3], v[4], v[5]);  // x y z w in the message
-  const double n = s.q.norm();
-  CHANGEDET_IO_CHECK(std::abs(n - 1) < 1e-3, what << ": orientation quaternion of norm " << n << ", not a rotation");
-  s.q.normalize();
-  return s;
+  return bag::pose_sample(t, v, what);
 }
 
 std::optional<CameraIntrinsics> read_camera_info(const std::vector<std::uint8_t>& bytes, const std::string& what) {
@@ -356,118 +342,22 @@ std::optional<CameraIntrinsics> read_camera_info(const std::vector<std::uint8_t>
   for (std::uint32_t i = 0; i < nd; ++i) m.f64();
   double K[9];
   for (double& k : K) k = m.f64();
-  if (K[0] == 0 && K[4] == 0) return std::nullopt;  // an uncalibrated camera (all zeros)
-  CameraIntrinsics k(K[0], K[4], K[2], K[5], static_cast<int>(std::min<std::uint32_t>(w, 1u << 30)),
-                     static_cast<int>(std::min<std::uint32_t>(h, 1u << 30)));
-  try {
-    k.check();
-  } catch (const std::invalid_argument& e) {
-    throw IoError(what + ": " + e.what());
-  }
-  return k;
-}
-
-// Converts a decoded 8-bit image of 1, 3 (BGR) or 4 (BGRA) channels to what the imread flags
-// ask for, as cv::imdecode would.
-cv::Mat apply_flags(cv::Mat m, int flags) {
-  if (flags == cv::IMREAD_UNCHANGED) return m;
-  cv::Mat out;
-  if (flags & cv::IMREAD_COLOR) {
-    if (m.channels() == 3) return m;
-    cv::cvtColor(m, out, m.channels() == 1 ? cv::COLOR_GRAY2BGR : cv::COLOR_BGRA2BGR);
-  } else {
-    if (m.channels() == 1) return m;
-    cv::cvtColor(m, out, m.channels() == 3 ? cv::COLOR_BGR2GRAY : cv::COLOR_BGRA2GRAY);
-  }
-  return out;
+  return bag::intrinsics_from_k(K, w, h, what);
 }
 
 cv::Mat decode_raw_image(const std::vector<std::uint8_t>& bytes, const std::string& what, int flags) {
   Msg m(bytes, what);
   m.stamp();
-  const std::uint32_t height = m.u32(), width = m.u32();
-  const std::string enc = m.string("encoding");
-  const bool big_endian = m.r.get_u8() != 0;
-  const std::uint32_t step = m.u32();
-  const std::uint32_t n = m.length(1, "data");
-  const std::uint8_t* data = bytes.data() + (bytes.size() - m.r.remaining());
-  CHANGEDET_IO_CHECK(width >= 1 && height >= 1 && width <= std::uint32_t(kMaxImageSide) &&
-                         height <= std::uint32_t(kMaxImageSide) &&
-                         std::uint64_t(width) * height <= std::uint64_t(kMaxImagePixels),
-                     what << ": a " << width << "x" << height << " image (1.." << kMaxImageSide << " pixels a side, at most "
-                          << kMaxImagePixels << " in all)");
-  struct Layout {
-    int type;
-    int code;  // cvtColor code to BGR(A)/grey, -1 none
-  };
-  static const std::map<std::string, Layout> layouts = {
-      {"mono8", {CV_8UC1, -1}},  {"8UC1", {CV_8UC1, -1}},   {"bgr8", {CV_8UC3, -1}},
-      {"8UC3", {CV_8UC3, -1}},   {"rgb8", {CV_8UC3, cv::COLOR_RGB2BGR}},
-      {"bgra8", {CV_8UC4, -1}},  {"rgba8", {CV_8UC4, cv::COLOR_RGBA2BGRA}},
-      {"mono16", {CV_16UC1, -1}}, {"16UC1", {CV_16UC1, -1}},
-      // ROS names a Bayer pattern by its first two rows, OpenCV by the second row's second
-      // and third pixels: rggb = OpenCV's BG.
-      {"bayer_rggb8", {CV_8UC1, cv::COLOR_BayerBG2BGR}}, {"bayer_bggr8", {CV_8UC1, cv::COLOR_BayerRG2BGR}},
-      {"bayer_gbrg8", {CV_8UC1, cv::COLOR_BayerGR2BGR}}, {"bayer_grbg8", {CV_8UC1, cv::COLOR_BayerGB2BGR}},
-      {"uyvy", {CV_8UC2, cv::COLOR_YUV2BGR_UYVY}}, {"yuv422", {CV_8UC2, cv::COLOR_YUV2BGR_UYVY}},
-      {"yuyv", {CV_8UC2, cv::COLOR_YUV2BGR_YUYV}}, {"yuv422_yuy2", {CV_8UC2, cv::COLOR_YUV2BGR_YUYV}}};
-  const auto it = layouts.find(enc);
-  if (it == layouts.end()) {
-    std::string names;
-    for (const auto& [k, v] : layouts) names += (names.empty() ? "" : ", ") + k;
-    throw IoError(what + ": unsupported image encoding '" + enc + "' (read: " + names + ")");
-  }
-  const Layout lay = it->second;
-  const std::uint64_t row = std::uint64_t(width) * CV_ELEM_SIZE(lay.type);
-  CHANGEDET_IO_CHECK(step >= row, what << ": step " << step << " is less than a " << enc << " row of " << width
-                                       << " pixels (" << row << " bytes)");
-  CHANGEDET_IO_CHECK(std::uint64_t(step) * height <= n, what << ": " << n << " data bytes for " << height
-                                                             << " rows of step " << step);
-  CHANGEDET_IO_CHECK(CV_MAT_CN(lay.type) != 2 || width % 2 == 0, what << ": a " << enc << " image of odd width " << width);
-  const cv::Mat view(static_cast<int>(height), static_cast<int>(width), lay.type, const_cast<std::uint8_t*>(data), step);
-  cv::Mat img;
-  if (CV_MAT_DEPTH(lay.type) == CV_16U) {
-    cv::Mat w = view.clone();
-    const bool host_big = !ByteWriter::host_is_little_endian();
-    if (big_endian != host_big) {
-      for (int y = 0; y < w.rows; ++y) {
-        auto* p = w.ptr<std::uint16_t>(y);
-        for (int x = 0; x < w.cols; ++x) p[x] = static_cast<std::uint16_t>((p[x] >> 8) | (p[x] << 8));
-      }
-    }
-    // As OpenCV reads a 16-bit PNG into 8 bits: the high byte.
-    img.create(w.size(), CV_8UC1);
-    for (int y = 0; y < w.rows; ++y) {
-      const auto* s = w.ptr<std::uint16_t>(y);
-      auto* d = img.ptr<std::uint8_t>(y);
-      for (int x = 0; x < w.cols; ++x) d[x] = static_cast<std::uint8_t>(s[x] >> 8);
-    }
-  } else if (lay.code >= 0) {
-    cv::cvtColor(view, img, lay.code);
-  } else {
-    img = view.clone();
-  }
-  return apply_flags(img, flags);
+  bag::RawImage img;
+  img.height = m.u32();
+  img.width = m.u32();
+  img.encoding = m.string("encoding");
+  img.big_endian = m.r.get_u8() != 0;
+  img.step = m.u32();
+  img.size = m.length(1, "data");
+  img.data = bytes.data() + (bytes.size() - m.r.remaining());
+  return bag::decode_raw_image(img, what, flags);
 }
-
-struct Topic {
-  std::string type, md5;
-  std::size_t messages = 0;
-};
-
-std::string describe(const std::map<std::string, Topic>& topics, bool (*keep)(const std::string&)) {
-  std::ostringstream os;
-  bool first = true;
-  for (const auto& [name, t] : topics) {
-    if (!keep(t.type)) continue;
-    os << (first ? "" : ", ") << name << " (" << t.type << ", " << t.messages << " messages)";
-    first = false;
-  }
-  return first ? std::string("none") : os.str();
-}
-bool is_image_type(const std::string& t) { return t == kImage || t == kCompressed; }
-bool is_pose_type(const std::string& t) { return t == kOdometry || t == kPoseStamped; }
-bool any_type(const std::string&) { return true; }
 
 // A sink for MessageInstance::write (rosbag's Stream concept: advance(n) gives n bytes to fill).
 struct ByteSink {
@@ -499,13 +389,6 @@ void keep_rosbag_plugins_loaded() {
     return true;
   }();
   (void)once;
-}
-
-std::string seconds(double t) {
-  std::ostringstream os;
-  os.precision(15);
-  os << t;
-  return os.str();
 }
 
 }  // namespace
@@ -555,19 +438,21 @@ BagSequence::BagSequence(const std::string& file, const SequenceOptions& options
   validate_bag(file);
   keep_rosbag_plugins_loaded();
   Reader& rd = *reader_;
-  std::map<std::string, Topic> topics;
+  bag::Topics topics;
+  std::map<std::string, std::string> md5;  // per topic
   try {
     rd.bag.open(file, rosbag::bagmode::Read);
     rosbag::View all(rd.bag);
     for (const rosbag::ConnectionInfo* c : all.getConnections()) {
-      Topic& t = topics[c->topic];
+      bag::Topic& t = topics[c->topic];
+      std::string& sum = md5[c->topic];
       CHANGEDET_IO_CHECK(t.type.empty() || t.type == c->datatype,
                          file << ": topic " << c->topic << " has messages of two types, " << t.type << " and "
                               << c->datatype);
-      CHANGEDET_IO_CHECK(t.md5.empty() || t.md5 == c->md5sum,
+      CHANGEDET_IO_CHECK(sum.empty() || sum == c->md5sum,
                          file << ": topic " << c->topic << " has two definitions of " << c->datatype);
       t.type = c->datatype;
-      t.md5 = c->md5sum;
+      sum = c->md5sum;
     }
     for (auto& [name, t] : topics) t.messages = rosbag::View(rd.bag, rosbag::TopicQuery(name)).size();
   } catch (const IoError&) {
@@ -576,31 +461,13 @@ BagSequence::BagSequence(const std::string& file, const SequenceOptions& options
     throw IoError(file + ": not a readable ROS bag: " + e.what());
   }
   const auto check_md5 = [&](const std::string& name) {
-    const Topic& t = topics.at(name);
-    CHANGEDET_IO_CHECK(known_md5().at(t.type) == t.md5, file << ": topic " << name << " is " << t.type
-                                                             << " of another definition (MD5 " << t.md5 << ", expected "
-                                                             << known_md5().at(t.type) << ")");
+    const std::string& type = topics.at(name).type;
+    CHANGEDET_IO_CHECK(known_md5().at(type) == md5.at(name), file << ": topic " << name << " is " << type
+                                                                  << " of another definition (MD5 " << md5.at(name)
+                                                                  << ", expected " << known_md5().at(type) << ")");
   };
 
-  // The image topic.
-  const std::string choose = "pick one with --topic (Python: topic=, C++: SequenceOptions::topic)";
-  if (options.topic.empty()) {
-    std::vector<std::string> images;
-    for (const auto& [name, t] : topics)
-      if (is_image_type(t.type)) images.push_back(name);
-    CHANGEDET_IO_CHECK(!images.empty(), file << ": no image topic (sensor_msgs/Image or sensor_msgs/CompressedImage); "
-                                             << "the bag's topics: " << describe(topics, any_type));
-    CHANGEDET_IO_CHECK(images.size() == 1, file << ": " << images.size() << " image topics, " << choose << ": "
-                                                << describe(topics, is_image_type));
-    topic_ = images[0];
-  } else {
-    const auto it = topics.find(options.topic);
-    CHANGEDET_IO_CHECK(it != topics.end() && is_image_type(it->second.type),
-                       file << ": " << options.topic
-                            << (it == topics.end() ? " is not a topic of the bag" : " is not an image topic")
-                            << "; image topics: " << describe(topics, is_image_type));
-    topic_ = options.topic;
-  }
+  topic_ = bag::choose_image_topic(file, topics, options.topic);
   type_ = topics.at(topic_).type;
   check_md5(topic_);
 
@@ -614,45 +481,20 @@ BagSequence::BagSequence(const std::string& file, const SequenceOptions& options
   }
   CHANGEDET_IO_CHECK(!rd.messages.empty(), file << ": " << topic_ << " has no messages");
   std::vector<std::uint8_t> bytes;
-  bool zero_stamps = true;
   for (std::size_t k = 0; k < rd.messages.size(); ++k) {
     const std::string where = file + ": " + topic_ + " message " + std::to_string(k);
     rd.read(rd.messages[k], bytes, where);
     Msg msg(bytes, where);
-    const double t = msg.stamp();
-    zero_stamps = zero_stamps && t == 0;
-    stamp.push_back(t);
+    stamp.push_back(msg.stamp());
     record.push_back(rd.messages[k].getTime().toSec());
   }
-  // A publisher that never sets header stamps: the bag's record times instead.
-  const bool use_record_time = zero_stamps;
-  const std::vector<double>& time = use_record_time ? record : stamp;
-  rd.order.resize(time.size());
-  for (std::size_t k = 0; k < time.size(); ++k) rd.order[k] = k;
-  std::stable_sort(rd.order.begin(), rd.order.end(), [&](std::size_t a, std::size_t b) { return time[a] < time[b]; });
-  for (std::size_t i = 0; i < rd.order.size(); ++i) {
-    Frame f;
-    f.index = static_cast<int>(i);
-    f.timestamp = time[rd.order[i]];
-    frames_.push_back(std::move(f));
-    rd.what.push_back(file + ": " + topic_ + " message " + std::to_string(rd.order[i]) + " (t = " +
-                      seconds(f.timestamp) + " s)");
-  }
+  bag::FrameOrder order = bag::order_frames(stamp, record, file + ": " + topic_ + " message ", frames_);
+  rd.order = std::move(order.order);
+  rd.what = std::move(order.what);
 
   // Intrinsics from the camera's CameraInfo.
-  std::string info = options.camera_info_topic;
-  if (info.empty()) {
-    std::string ns = topic_;
-    const auto strip = [&] {
-      const auto slash = ns.rfind('/');
-      ns = slash == std::string::npos ? std::string() : ns.substr(0, slash);
-    };
-    if (ns.size() > 11 && ns.compare(ns.size() - 11, 11, "/compressed") == 0) strip();
-    strip();
-    info = ns + "/camera_info";
-  }
-  const auto info_it = topics.find(info);
-  if (info_it != topics.end() && info_it->second.type == kCameraInfo) {
+  const std::string info = bag::choose_camera_info_topic(file, topics, options.camera_info_topic, topic_);
+  if (!info.empty()) {
     check_md5(info);
     try {
       rosbag::View v(rd.bag, rosbag::TopicQuery(info));
@@ -665,39 +507,22 @@ BagSequence::BagSequence(const std::string& file, const SequenceOptions& options
     } catch (const std::exception& e) {
       throw IoError(file + ": cannot read " + info + ": " + e.what());
     }
-  } else {
-    CHANGEDET_IO_CHECK(options.camera_info_topic.empty(), file << ": " << info << " is not a sensor_msgs/CameraInfo topic "
-                                                               << "of the bag; its topics: " << describe(topics, any_type));
   }
 
   // Poses, interpolated to the frames' times.
-  if (options.pose_topic == "none") return;
-  if (options.pose_topic.empty()) {
-    std::vector<std::string> poses;
-    for (const auto& [name, t] : topics)
-      if (is_pose_type(t.type)) poses.push_back(name);
-    if (poses.empty()) return;
-    CHANGEDET_IO_CHECK(poses.size() == 1, file << ": " << poses.size() << " pose topics, pick one with --pose-topic "
-                                               << "(Python: pose_topic=; \"none\" reads no poses): "
-                                               << describe(topics, is_pose_type));
-    pose_topic_ = poses[0];
-  } else {
-    const auto it = topics.find(options.pose_topic);
-    CHANGEDET_IO_CHECK(it != topics.end() && is_pose_type(it->second.type),
-                       file << ": " << options.pose_topic << " is not a nav_msgs/Odometry or geometry_msgs/PoseStamped "
-                            << "topic of the bag; pose topics: " << describe(topics, is_pose_type));
-    pose_topic_ = options.pose_topic;
-  }
+  pose_topic_ = bag::choose_pose_topic(file, topics, options.pose_topic);
+  if (pose_topic_.empty()) return;
   check_md5(pose_topic_);
-  std::vector<PoseSample> samples;
+  const bag::Kind pose_kind = bag::kind_of(topics.at(pose_topic_).type);
+  std::vector<bag::PoseSample> samples;
   try {
     rosbag::View v(rd.bag, rosbag::TopicQuery(pose_topic_));
     std::size_t k = 0;
     for (const rosbag::MessageInstance& m : v) {
       const std::string where = file + ": " + pose_topic_ + " message " + std::to_string(k++);
       rd.read(m, bytes, where);
-      PoseSample s = read_pose(bytes, topics.at(pose_topic_).type, where);
-      if (use_record_time) s.t = m.getTime().toSec();
+      bag::PoseSample s = read_pose(bytes, pose_kind, where);
+      if (order.use_record_time) s.t = m.getTime().toSec();
       samples.push_back(s);
     }
   } catch (const IoError&) {
@@ -705,21 +530,7 @@ BagSequence::BagSequence(const std::string& file, const SequenceOptions& options
   } catch (const std::exception& e) {
     throw IoError(file + ": cannot read " + pose_topic_ + ": " + e.what());
   }
-  std::stable_sort(samples.begin(), samples.end(), [](const PoseSample& a, const PoseSample& b) { return a.t < b.t; });
-  if (samples.empty()) return;
-  for (Frame& f : frames_) {
-    const double t = f.timestamp;
-    if (t < samples.front().t || t > samples.back().t) continue;
-    auto hi = std::lower_bound(samples.begin(), samples.end(), t, [](const PoseSample& s, double x) { return s.t < x; });
-    if (hi->t == t) {  // a pose at the image's own stamp: exactly it
-      f.pose = Pose(hi->q.toRotationMatrix(), hi->p);
-      continue;
-    }
-    const auto lo = hi - 1;
-    const double a = (t - lo->t) / (hi->t - lo->t);
-    const Eigen::Vector3d p = (1 - a) * lo->p + a * hi->p;
-    f.pose = Pose(lo->q.slerp(a, hi->q).toRotationMatrix(), p);
-  }
+  bag::interpolate_poses(std::move(samples), frames_);
 }
 
 BagSequence::~BagSequence() = default;

@@ -293,9 +293,12 @@ std::unique_ptr<Sequence> Sequence::Open(const std::string& path, const Sequence
   std::error_code ec;
   CHANGEDET_IO_CHECK(fs::exists(path, ec), path << ": no such file or folder");
   if (!fs::is_directory(path, ec) && BagSequence::Detect(path)) return std::make_unique<BagSequence>(path, options);
+  if (Ros2BagSequence::Detect(path)) return std::make_unique<Ros2BagSequence>(path, options);
   CHANGEDET_CHECK(options.topic.empty() && options.pose_topic.empty() && options.camera_info_topic.empty(),
                   path << ": topics are for ROS bags; this is not one (a "
-                       << (fs::is_directory(path, ec) ? "folder" : "file without the #ROSBAG header") << ")");
+                       << (fs::is_directory(path, ec) ? "folder without a rosbag2 metadata.yaml"
+                                                      : "file without the #ROSBAG header or MCAP magic")
+                       << ")");
   if (fs::is_directory(path, ec)) {
     if (SequenceFolder::Detect(path)) return std::make_unique<SequenceFolder>(path);
     if (KittiSequence::Detect(path)) return std::make_unique<KittiSequence>(path);

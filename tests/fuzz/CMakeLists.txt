@@ -41,6 +41,8 @@ changedet_add_fuzz_target(json MODULES core)
 changedet_add_fuzz_target(tasks MODULES core evaluation)
 changedet_add_fuzz_target(sequence MODULES core)
 changedet_add_fuzz_target(bag MODULES core)
+changedet_add_fuzz_target(mcap MODULES core)
+changedet_add_fuzz_target(db3 MODULES core)
 changedet_add_fuzz_target(vocabulary_file MODULES core bolcf)
 changedet_add_fuzz_target(options MODULES core egomotion motion_prior bolcf sbow evaluation image_difference)
 

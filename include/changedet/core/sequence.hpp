@@ -13,7 +13,7 @@
 
 namespace changedet {
 
-/// How Sequence::Open reads a source. Only ROS bags use these today; for the other kinds a
+/// How Sequence::Open reads a source. Only ROS bags (1 and 2) use these today; for the other kinds a
 /// non-empty topic is refused (std::invalid_argument), so a typo is not silently ignored.
 struct SequenceOptions {
   /// The bag's image topic (sensor_msgs/Image or sensor_msgs/CompressedImage); "" = the bag's
@@ -35,11 +35,12 @@ class Sequence {
   virtual ~Sequence() = default;
 
   /// Opens a sequence folder (INTERFACES.md), a KITTI odometry folder, a Malaga Urban
-  /// extract, a ROS 1 bag (BagSequence) or a video file, chosen by what `path` holds.
+  /// extract, a ROS 1 bag (BagSequence), a ROS 2 bag (Ros2BagSequence) or a video file,
+  /// chosen by what `path` holds.
   /// Throws IoError when none fits.
   static std::unique_ptr<Sequence> Open(const std::string& path, const SequenceOptions& options = {});
 
-  /// "folder", "kitti", "malaga", "bag" or "video".
+  /// "folder", "kitti", "malaga", "bag" (ROS 1), "ros2_bag" or "video".
   virtual std::string kind() const = 0;
   virtual const std::string& path() const = 0;
   virtual std::size_t size() const = 0;
@@ -157,6 +158,47 @@ class BagSequence : public Sequence {
  private:
   struct Reader;
   std::string file_, topic_, type_, pose_topic_;
+  std::vector<Frame> frames_;
+  std::optional<CameraIntrinsics> intrinsics_;
+  std::unique_ptr<Reader> reader_;
+};
+
+/// A ROS 2 bag (docs/bags.md): a rosbag2 folder (metadata.yaml and the .mcap or .db3 files it
+/// lists), a single .mcap file or a single .db3 file. MCAP is read from the published format
+/// (chunks uncompressed, zstd or lz4; the summary section and message indexes when present, a
+/// linear scan of the records otherwise), .db3 through SQLite. Messages are CDR:
+/// sensor_msgs/msg/Image and CompressedImage (the encodings and checks of BagSequence),
+/// CameraInfo, nav_msgs/msg/Odometry, geometry_msgs/msg/PoseStamped. Topics are chosen, frames
+/// ordered, poses interpolated and intrinsics read as for a ROS 1 bag (SequenceOptions), with the
+/// same error messages. Lazy: open indexes the messages and reads each image message once for
+/// its stamp; load_image reads and decodes one. Thread-safe: reads are serialised.
+class Ros2BagSequence : public Sequence {
+ public:
+  explicit Ros2BagSequence(const std::string& path, const SequenceOptions& options = {});
+  ~Ros2BagSequence() override;
+  std::string kind() const override { return "ros2_bag"; }
+  const std::string& path() const override { return path_; }
+  std::size_t size() const override { return frames_.size(); }
+  const Frame& frame(std::size_t i) const override;
+  std::optional<CameraIntrinsics> intrinsics() const override { return intrinsics_; }
+  cv::Mat load_image(std::size_t i, int imread_flags = 1) const override;
+
+  /// The image topic read and its type ("sensor_msgs/msg/Image" or
+  /// "sensor_msgs/msg/CompressedImage"); the pose topic ("" without poses).
+  const std::string& topic() const { return topic_; }
+  const std::string& message_type() const { return type_; }
+  const std::string& pose_topic() const { return pose_topic_; }
+  /// "mcap" or "sqlite3" (rosbag2's storage identifiers), and the storage files read.
+  const std::string& storage() const { return storage_; }
+  const std::vector<std::string>& files() const { return files_; }
+  /// True for a folder holding a rosbag2 metadata.yaml, a file starting with the MCAP magic, and
+  /// a .mcap or .db3 file.
+  static bool Detect(const std::string& path);
+
+ private:
+  struct Reader;
+  std::string path_, topic_, type_, pose_topic_, storage_;
+  std::vector<std::string> files_;
   std::vector<Frame> frames_;
   std::optional<CameraIntrinsics> intrinsics_;
   std::unique_ptr<Reader> reader_;

@@ -1,0 +1,147 @@
+"""ROS 2 bags as sequences (docs/bags.md), opened the way a user does: a simulated sequence written
+into MCAP files and rosbag2 .db3 files at test time (ros2_writer.py: a minimal MCAP writer after the
+published format and Python's sqlite3, independent of the C++ reader) reads back as the same images,
+and `map build` / `evaluate` on the bag give what they give on the folder. The committed MCAP
+fixtures (tests/fixtures/ros2, written by @mcap/core) open from Python too."""
+import json
+import pathlib
+import shutil
+import sys
+
+import numpy as np
+import pytest
+
+import changedet as cd
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import ros2_writer  # noqa: E402
+from test_bag import map_info, run  # noqa: E402
+
+FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "ros2"
+
+
+@pytest.fixture(scope="module")
+def town(tmp_path_factory):
+    import os
+    exe = os.environ.get("CHANGEDET_BIN")
+    if not exe or not os.path.exists(exe):
+        pytest.skip("CHANGEDET_BIN not set (run through ctest)")
+    root = tmp_path_factory.mktemp("ros2")
+    data = root / "town"
+    r = run(exe, "simulate", "--out", data, "--frames", "60", "--size", "320x240", "--fps", "5",
+            "--exclusion", "12", "--task-step", "6", "--seed", "5")
+    assert r.returncode == 0, r.stderr
+    bags = {
+        "mcap": root / "town.mcap",            # the folder's own JPEG bytes, uncompressed chunks, summary
+        "mcap_scan": root / "town_scan.mcap",  # no summary: a linear scan
+        "db3": root / "town.db3",
+        "folder_mcap": root / "town_bag",      # a rosbag2 folder (metadata.yaml + .mcap)
+        "folder_db3": root / "town_db3_bag",
+    }
+    ros2_writer.write_mcap(data, bags["mcap"], encoding="file")
+    ros2_writer.write_mcap(data, bags["mcap_scan"], encoding="file", summary=False)
+    ros2_writer.write_db3(data, bags["db3"], encoding="file")
+    ros2_writer.write_folder(data, bags["folder_mcap"], "mcap", encoding="file")
+    ros2_writer.write_folder(data, bags["folder_db3"], "sqlite3", encoding="file")
+    if ros2_writer.HAVE_LZ4:
+        bags["mcap_lz4_mono8"] = root / "town_lz4.mcap"
+        ros2_writer.write_mcap(data, bags["mcap_lz4_mono8"], encoding="mono8", compression="lz4", chunk_bytes=300000)
+    return exe, data, bags
+
+
+def test_ros2_bag_images_equal_the_folder(town):
+    _, data, bags = town
+    folder = cd.Sequence.open(str(data))
+    for name, path in bags.items():
+        seq = cd.Sequence.open(str(path))
+        assert seq.kind == "ros2_bag" and len(seq) == len(folder), name
+        assert seq.has_poses()
+        k, f = seq.intrinsics(), folder.intrinsics()
+        assert (k.fx, k.fy, k.cx, k.cy, k.width, k.height) == (f.fx, f.fy, f.cx, f.cy, f.width, f.height)
+        for i in (0, 17, len(seq) - 1):
+            assert seq.frame(i).timestamp == folder.frame(i).timestamp
+            np.testing.assert_allclose(seq.frame(i).pose.matrix3x4(), folder.frame(i).pose.matrix3x4(), atol=1e-9)
+            if name.endswith("mono8"):
+                assert np.array_equal(seq.load_image(i, gray=True), folder.load_image(i, gray=True))
+            else:
+                assert np.array_equal(seq.load_image(i), folder.load_image(i))
+
+
+def test_map_build_from_a_ros2_bag_equals_the_folder(town, tmp_path):
+    exe, data, bags = town
+    maps = {}
+    for name, src in (("folder", data), ("mcap", bags["mcap"]), ("db3", bags["db3"])):
+        maps[name] = tmp_path / f"{name}.map"
+        r = run(exe, "map", "build", "--sequence", src, "--out", maps[name])
+        assert r.returncode == 0, r.stderr
+    # As for ROS 1 (test_bag.py): every section equal but the frame table (a bag's frames have no
+    # image paths) and the odometry (build times; a metric scale through quaternions, to 1e-9).
+    ref = cd.MapFileReader(str(maps["folder"]))
+    names = [n for n, _ in ref.sections()]
+    for name in ("mcap", "db3"):
+        a, b = map_info(exe, maps["folder"]), map_info(exe, maps[name])
+        for key in ("frames", "keyframes", "motion_words", "vocabulary_words", "parameters"):
+            assert a[key] == b[key], (name, key)
+        other = cd.MapFileReader(str(maps[name]))
+        assert names == [n for n, _ in other.sections()]
+        differing = {n for n in names if ref.read(n) != other.read(n)}
+        assert differing <= {"map.frames", "egomotion.odometry"} and "map.frames" in differing, (name, differing)
+
+
+def test_evaluate_on_a_ros2_bag_equals_the_folder(town, tmp_path):
+    exe, data, bags = town
+    out = {}
+    for name, args in (("folder", ["--dataset", data]),
+                       ("mcap", ["--dataset", bags["mcap"], "--tasks", data / "tasks.json",
+                                 "--topic", "/camera/image_raw/compressed"]),
+                       ("db3", ["--dataset", bags["folder_db3"], "--tasks", data / "tasks.json"])):
+        r = run(exe, "evaluate", *args, "--max-tasks", "3", "--json", tmp_path / f"{name}.json")
+        assert r.returncode == 0, r.stderr
+        out[name] = json.loads((tmp_path / f"{name}.json").read_text())
+    for name in ("mcap", "db3"):
+        for key in ("tasks", "boxes", "iair", "iair_without_motion_prior", "localization"):
+            assert out[name][key] == out["folder"][key], (name, key)
+    r = run(exe, "evaluate", "--dataset", bags["mcap"])
+    assert r.returncode == 2 and "--tasks" in r.stderr
+
+
+def test_cli_topics_of_a_ros2_bag(town, tmp_path):
+    exe, data, _ = town
+    two = tmp_path / "two.mcap"
+    ros2_writer.write_mcap(data, two, encoding="mono8", frames=8, extra_image_topic="/left/image_raw")
+    r = run(exe, "odometry", "--sequence", two, "--json", tmp_path / "o.json")
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "2 image topics" in lines[0] and "/left/image_raw" in lines[0] and "--topic" in lines[0]
+    r = run(exe, "odometry", "--sequence", two, "--topic", "/camera/image_raw", "--pose-topic", "none",
+            "--json", tmp_path / "o.json")
+    assert r.returncode == 0, r.stderr
+    assert len(json.loads((tmp_path / "o.json").read_text())["frames"]) == 8
+    r = run(exe, "vocab", "train", "--sequence", two, "--topic", "/nope", "--out", tmp_path / "v.voc")
+    assert r.returncode == 1 and "/nope is not a topic" in r.stderr
+
+
+def test_mcap_fixtures_of_another_writer(tmp_path, tried):
+    seq = cd.Sequence.open(str(FIXTURES / "zstd.mcap"))
+    assert seq.kind == "ros2_bag" and len(seq) == 8 and seq.has_poses()
+    assert seq.frame(0).timestamp == pytest.approx(100.5)
+    img = seq.load_image(1)
+    y, x = np.mgrid[0:48, 0:64]
+    v = (x * 4 + y * 2 + 16) & 255
+    assert np.array_equal(img, np.dstack([v, 255 - v, (x * y + 1) & 255]).astype(np.uint8))
+    left = cd.Sequence.open(str(FIXTURES / "lz4.mcap"), topic="/camera/image_raw/compressed", pose_topic="none")
+    assert len(left) == 8 and not left.has_poses() and left.intrinsics().fx == 50
+    tried.rejects("Sequence.open (ROS 2 bag)", "two image topics, no topic", cd.IoError, "2 image topics",
+                  lambda: cd.Sequence.open(str(FIXTURES / "lz4.mcap")))
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes((FIXTURES / "zstd.mcap").read_bytes()[:200])
+    tried.rejects("Sequence.open (ROS 2 bag)", "an MCAP cut before its first image", cd.IoError, "no image topic",
+                  lambda: cd.Sequence.open(str(cut)))
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"\x89MCAP0\r\n" + bytes(range(256)) * 8)
+    tried.rejects("Sequence.open (ROS 2 bag)", "the magic then garbage", cd.IoError, "damaged MCAP",
+                  lambda: cd.Sequence.open(str(junk)))
+    shutil.copytree(FIXTURES / "folder", tmp_path / "folder")
+    (tmp_path / "folder" / "folder_0.mcap").unlink()
+    tried.rejects("Sequence.open (ROS 2 bag)", "a bag folder missing its file", cd.IoError, "not in the folder",
+                  lambda: cd.Sequence.open(str(tmp_path / "folder")))
