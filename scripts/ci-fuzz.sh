@@ -34,11 +34,13 @@ runs_of() {
     sequence) echo 20000 ;;
     options) echo 350000 ;;
     bag) echo 17000 ;;
+    mcap) echo 20000 ;;
+    db3) echo 20000 ;;
     vocabulary_file) echo 200000 ;;
     *) echo 10000 ;;
   esac
 }
-read -r -a targets <<< "${FUZZ_TARGETS:-map_file map_sections map_load json tasks sequence options bag vocabulary_file}"
+read -r -a targets <<< "${FUZZ_TARGETS:-map_file map_sections map_load json tasks sequence options bag mcap db3 vocabulary_file}"
 
 mkdir -p "$BUILD"
 if ! cmake -S . -B "$BUILD" -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_BUILD_TYPE=RelWithDebInfo \
