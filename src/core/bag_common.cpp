@@ -254,3 +254,12 @@ cv::Mat decode_raw_image(const RawImage& image, const std::string& what, int fla
 
 
 }  // namespace changedet::bag
+
+namespace changedet {
+
+const Frame& RosBagSequence::frame(std::size_t i) const {
+  CHANGEDET_CHECK(i < frames_.size(), path_ << ": frame index " << i << " out of range (size " << frames_.size() << ")");
+  return frames_[i];
+}
+
+}  // namespace changedet

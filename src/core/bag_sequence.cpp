@@ -432,7 +432,7 @@ bool BagSequence::Detect(const std::string& file) {
 }
 
 BagSequence::BagSequence(const std::string& file, const SequenceOptions& options)
-    : file_(file), reader_(new Reader) {
+    : RosBagSequence(file), reader_(new Reader) {
   std::error_code ec;
   CHANGEDET_IO_CHECK(fs::is_regular_file(file, ec), file << ": bag file is missing");
   validate_bag(file);
@@ -534,11 +534,6 @@ BagSequence::BagSequence(const std::string& file, const SequenceOptions& options
 }
 
 BagSequence::~BagSequence() = default;
-
-const Frame& BagSequence::frame(std::size_t i) const {
-  CHANGEDET_CHECK(i < frames_.size(), file_ << ": frame index " << i << " out of range (size " << frames_.size() << ")");
-  return frames_[i];
-}
 
 cv::Mat BagSequence::load_image(std::size_t i, int flags) const {
   frame(i);

@@ -245,7 +245,7 @@ bool Ros2BagSequence::Detect(const std::string& path) {
 }
 
 Ros2BagSequence::Ros2BagSequence(const std::string& path, const SequenceOptions& options)
-    : path_(path), reader_(new Reader) {
+    : RosBagSequence(path), reader_(new Reader) {
   std::error_code ec;
   CHANGEDET_IO_CHECK(fs::exists(path, ec), path << ": bag is missing");
   files_ = fs::is_directory(path, ec) ? bag_folder_files(path) : std::vector<std::string>{path};
@@ -321,11 +321,6 @@ Ros2BagSequence::Ros2BagSequence(const std::string& path, const SequenceOptions&
 }
 
 Ros2BagSequence::~Ros2BagSequence() = default;
-
-const Frame& Ros2BagSequence::frame(std::size_t i) const {
-  CHANGEDET_CHECK(i < frames_.size(), path_ << ": frame index " << i << " out of range (size " << frames_.size() << ")");
-  return frames_[i];
-}
 
 cv::Mat Ros2BagSequence::load_image(std::size_t i, int flags) const {
   frame(i);

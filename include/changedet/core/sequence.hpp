@@ -122,6 +122,28 @@ class VideoSequence : public Sequence {
   std::unique_ptr<Decoder> decoder_;
 };
 
+/// What the ROS 1 and ROS 2 bag readers share: the frames (in header-stamp order), the intrinsics
+/// and the topics read (docs/bags.md).
+class RosBagSequence : public Sequence {
+ public:
+  const std::string& path() const override { return path_; }
+  std::size_t size() const override { return frames_.size(); }
+  const Frame& frame(std::size_t i) const override;
+  std::optional<CameraIntrinsics> intrinsics() const override { return intrinsics_; }
+
+  /// The image topic read and its message type as the bag names it ("sensor_msgs/Image",
+  /// "sensor_msgs/msg/CompressedImage", ...); the pose topic ("" without poses).
+  const std::string& topic() const { return topic_; }
+  const std::string& message_type() const { return type_; }
+  const std::string& pose_topic() const { return pose_topic_; }
+
+ protected:
+  explicit RosBagSequence(std::string path) : path_(std::move(path)) {}
+  std::string path_, topic_, type_, pose_topic_;
+  std::vector<Frame> frames_;
+  std::optional<CameraIntrinsics> intrinsics_;
+};
+
 /// A ROS 1 bag (format 2.0, any chunk compression rosbag reads) through Debian's
 /// librosbag-storage (docs/bags.md). Open indexes the image topic's messages and reads each
 /// once for its header stamp (nothing is kept but the stamps and rosbag's index); load_image
@@ -136,30 +158,17 @@ class VideoSequence : public Sequence {
 /// slerp); frames outside the pose messages' time span get none. A damaged bag is an IoError
 /// at open; a damaged or unsupported image message, an IoError from load_image naming the
 /// message (so UnreadableFrames::Skip can leave it out). Thread-safe: reads are serialised.
-class BagSequence : public Sequence {
+class BagSequence : public RosBagSequence {
  public:
   explicit BagSequence(const std::string& file, const SequenceOptions& options = {});
   ~BagSequence() override;
   std::string kind() const override { return "bag"; }
-  const std::string& path() const override { return file_; }
-  std::size_t size() const override { return frames_.size(); }
-  const Frame& frame(std::size_t i) const override;
-  std::optional<CameraIntrinsics> intrinsics() const override { return intrinsics_; }
   cv::Mat load_image(std::size_t i, int imread_flags = 1) const override;
-
-  /// The image topic read and its message type ("sensor_msgs/Image" or
-  /// "sensor_msgs/CompressedImage"); the pose topic ("" without poses).
-  const std::string& topic() const { return topic_; }
-  const std::string& message_type() const { return type_; }
-  const std::string& pose_topic() const { return pose_topic_; }
   /// True for a file that starts like a ROS bag ("#ROSBAG V").
   static bool Detect(const std::string& file);
 
  private:
   struct Reader;
-  std::string file_, topic_, type_, pose_topic_;
-  std::vector<Frame> frames_;
-  std::optional<CameraIntrinsics> intrinsics_;
   std::unique_ptr<Reader> reader_;
 };
 
@@ -172,22 +181,12 @@ class BagSequence : public Sequence {
 /// ordered, poses interpolated and intrinsics read as for a ROS 1 bag (SequenceOptions), with the
 /// same error messages. Lazy: open indexes the messages and reads each image message once for
 /// its stamp; load_image reads and decodes one. Thread-safe: reads are serialised.
-class Ros2BagSequence : public Sequence {
+class Ros2BagSequence : public RosBagSequence {
  public:
   explicit Ros2BagSequence(const std::string& path, const SequenceOptions& options = {});
   ~Ros2BagSequence() override;
   std::string kind() const override { return "ros2_bag"; }
-  const std::string& path() const override { return path_; }
-  std::size_t size() const override { return frames_.size(); }
-  const Frame& frame(std::size_t i) const override;
-  std::optional<CameraIntrinsics> intrinsics() const override { return intrinsics_; }
   cv::Mat load_image(std::size_t i, int imread_flags = 1) const override;
-
-  /// The image topic read and its type ("sensor_msgs/msg/Image" or
-  /// "sensor_msgs/msg/CompressedImage"); the pose topic ("" without poses).
-  const std::string& topic() const { return topic_; }
-  const std::string& message_type() const { return type_; }
-  const std::string& pose_topic() const { return pose_topic_; }
   /// "mcap" or "sqlite3" (rosbag2's storage identifiers), and the storage files read.
   const std::string& storage() const { return storage_; }
   const std::vector<std::string>& files() const { return files_; }
@@ -197,10 +196,8 @@ class Ros2BagSequence : public Sequence {
 
  private:
   struct Reader;
-  std::string path_, topic_, type_, pose_topic_, storage_;
+  std::string storage_;
   std::vector<std::string> files_;
-  std::vector<Frame> frames_;
-  std::optional<CameraIntrinsics> intrinsics_;
   std::unique_ptr<Reader> reader_;
 };
 
