@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <filesystem>
 #include <sstream>
 
 #include <opencv2/imgcodecs.hpp>
@@ -12,6 +13,29 @@
 #include "changedet/core/serialize.hpp"
 
 namespace changedet::bag {
+
+FileReader::FileReader(const std::string& file, std::string format)
+    : file_(file), format_(std::move(format)), in_(file, std::ios::binary) {
+  CHANGEDET_IO_CHECK(in_, file << ": cannot open the " << format_);
+  std::error_code ec;
+  size_ = std::filesystem::file_size(file, ec);
+  CHANGEDET_IO_CHECK(!ec, file << ": cannot read the " << format_ << "'s size: " << ec.message());
+}
+
+void FileReader::read(std::uint64_t pos, void* out, std::uint64_t n, const char* what) {
+  CHANGEDET_IO_CHECK(pos <= size_ && n <= size_ - pos, file_ << ": truncated " << format_ << " (" << what << " at byte "
+                                                               << pos << " runs past the end, " << size_ << " bytes)");
+  in_.clear();
+  in_.seekg(static_cast<std::streamoff>(pos));
+  CHANGEDET_IO_CHECK(in_.read(static_cast<char*>(out), static_cast<std::streamsize>(n)),
+                     file_ << ": cannot read " << what << " at byte " << pos);
+}
+
+std::uint32_t FileReader::u32(std::uint64_t pos, const char* what) {
+  std::uint8_t b[4];
+  read(pos, b, 4, what);
+  return std::uint32_t(b[0]) | (std::uint32_t(b[1]) << 8) | (std::uint32_t(b[2]) << 16) | (std::uint32_t(b[3]) << 24);
+}
 
 Kind kind_of(const std::string& type) {
   static const std::map<std::string, Kind> kinds = {

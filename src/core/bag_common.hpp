@@ -5,6 +5,7 @@
 #pragma once
 
 #include <cstdint>
+#include <fstream>
 #include <map>
 #include <optional>
 #include <string>
@@ -17,6 +18,22 @@
 #include "changedet/core/types.hpp"
 
 namespace changedet::bag {
+
+/// A bag file read at byte offsets, each read checked against the file's size: an IoError
+/// "<file>: truncated <format> (<what> at byte <pos> runs past the end, <size> bytes)".
+/// `format` names the kind of file in errors ("bag", "MCAP").
+class FileReader {
+ public:
+  FileReader(const std::string& file, std::string format);
+  std::uint64_t size() const { return size_; }
+  void read(std::uint64_t pos, void* out, std::uint64_t n, const char* what);
+  std::uint32_t u32(std::uint64_t pos, const char* what);  // little endian
+
+ private:
+  std::string file_, format_;
+  std::ifstream in_;
+  std::uint64_t size_ = 0;
+};
 
 /// The message types the readers use, by ROS 1 ("sensor_msgs/Image") or ROS 2
 /// ("sensor_msgs/msg/Image") name.

@@ -94,36 +94,6 @@ bool parse_fields(const std::uint8_t* p, std::size_t n, std::map<std::string, st
   return true;
 }
 
-class BagFile {
- public:
-  explicit BagFile(const std::string& file) : file_(file), in_(file, std::ios::binary) {
-    CHANGEDET_IO_CHECK(in_, file << ": cannot open the bag");
-    std::error_code ec;
-    size_ = fs::file_size(file, ec);
-    CHANGEDET_IO_CHECK(!ec, file << ": cannot read the bag's size: " << ec.message());
-  }
-  std::uint64_t size() const { return size_; }
-  void read(std::uint64_t pos, void* out, std::size_t n, const char* what) {
-    CHANGEDET_IO_CHECK(pos <= size_ && n <= size_ - pos,
-                       file_ << ": truncated bag (" << what << " at byte " << pos << " runs past the end, "
-                             << size_ << " bytes)");
-    in_.clear();
-    in_.seekg(static_cast<std::streamoff>(pos));
-    CHANGEDET_IO_CHECK(in_.read(static_cast<char*>(out), static_cast<std::streamsize>(n)),
-                       file_ << ": cannot read " << what << " at byte " << pos);
-  }
-  std::uint32_t u32(std::uint64_t pos, const char* what) {
-    std::uint8_t b[4];
-    read(pos, b, 4, what);
-    return le32(b);
-  }
-
- private:
-  std::string file_;
-  std::ifstream in_;
-  std::uint64_t size_ = 0;
-};
-
 struct Record {
   std::uint64_t pos = 0;        // of its header length
   std::uint64_t data_pos = 0;   // of its data
@@ -133,7 +103,7 @@ struct Record {
 };
 
 // Reads the record at `pos` of a region that ends at `end` (the file, or a chunk's data).
-Record read_record(BagFile& f, std::uint64_t pos, std::uint64_t end, const std::string& where) {
+Record read_record(bag::FileReader& f, std::uint64_t pos, std::uint64_t end, const std::string& where) {
   Record r;
   r.pos = pos;
   CHANGEDET_IO_CHECK(pos <= end && end - pos >= 4, where << ": truncated bag (a record at byte " << pos
@@ -176,7 +146,7 @@ std::uint64_t field_uint(const Record& r, const char* name, std::size_t bytes, c
 // their region, index entries that do not point at a message record of their chunk, an
 // index position that is not a record, an unindexed bag.
 void validate_bag(const std::string& file) {
-  BagFile f(file);
+  bag::FileReader f(file, "bag");
   char magic[13];
   f.read(0, magic, std::min<std::uint64_t>(13, f.size()), "the format line");
   CHANGEDET_IO_CHECK(f.size() >= 13 && std::memcmp(magic, "#ROSBAG V", 9) == 0,

@@ -8,7 +8,6 @@
 // against the bytes it may span before it is used or allocated.
 #include <algorithm>
 #include <cstring>
-#include <filesystem>
 #include <fstream>
 #include <functional>
 #include <set>
@@ -20,8 +19,6 @@
 #include "changedet/core/check.hpp"
 #include "changedet/core/map_file.hpp"
 #include "ros2_storage.hpp"
-
-namespace fs = std::filesystem;
 
 namespace changedet::ros2 {
 namespace {
@@ -163,11 +160,7 @@ std::vector<std::uint8_t> decompress(const Chunk& c, const std::vector<std::uint
 
 class McapStorage : public Storage {
  public:
-  explicit McapStorage(const std::string& file) : file_(file), in_(file, std::ios::binary) {
-    CHANGEDET_IO_CHECK(in_, file << ": cannot open the MCAP file");
-    std::error_code ec;
-    size_ = fs::file_size(file, ec);
-    CHANGEDET_IO_CHECK(!ec, file << ": cannot read the file's size: " << ec.message());
+  explicit McapStorage(const std::string& file) : file_(file), f_(file, "MCAP"), size_(f_.size()) {
     std::uint8_t magic[8] = {};
     CHANGEDET_IO_CHECK(size_ >= 8, file << ": not an MCAP file (" << size_ << " bytes, no magic)");
     read(0, magic, 8, "the magic");
@@ -232,14 +225,7 @@ class McapStorage : public Storage {
     std::uint64_t order = 0;  // file order: (chunk, offset) or the scan's count
   };
 
-  void read(std::uint64_t pos, void* out, std::uint64_t n, const char* what) {
-    CHANGEDET_IO_CHECK(pos <= size_ && n <= size_ - pos, file_ << ": truncated MCAP (" << what << " at byte " << pos
-                                                                 << " runs past the end, " << size_ << " bytes)");
-    in_.clear();
-    in_.seekg(static_cast<std::streamoff>(pos));
-    CHANGEDET_IO_CHECK(in_.read(static_cast<char*>(out), static_cast<std::streamsize>(n)),
-                       file_ << ": cannot read " << what << " at byte " << pos);
-  }
+  void read(std::uint64_t pos, void* out, std::uint64_t n, const char* what) { f_.read(pos, out, n, what); }
 
   std::string type_of(const ChannelInfo& ch) const {
     const auto s = schemas_.find(ch.schema);
@@ -513,7 +499,7 @@ class McapStorage : public Storage {
   }
 
   std::string file_;
-  std::ifstream in_;
+  bag::FileReader f_;
   std::uint64_t size_ = 0;
   std::map<std::uint16_t, std::string> schemas_;  // id -> type name
   std::map<std::uint16_t, ChannelInfo> channels_;
