@@ -212,9 +212,15 @@ class McapStorage : public Storage {
     };
     get(m.where, head, sizeof head);
     const std::uint64_t len = le(head + 1, 8);
-    CHANGEDET_IO_CHECK(head[0] == kMessage && len >= kMessageHead && len - kMessageHead <= kMaxChunkBytes &&
-                           le(head + kRecordHead, 2) == m.channel,
+    CHANGEDET_IO_CHECK(head[0] == kMessage && len >= kMessageHead && le(head + kRecordHead, 2) == m.channel,
                        what << ": damaged MCAP (not a message record of channel " << m.channel << ")");
+    // Checked against the region before the buffer is sized.
+    const std::uint64_t region = m.chunk == 0 ? size_
+                                 : chunks_[m.chunk - 1].compression.empty() ? chunks_[m.chunk - 1].records_size
+                                                                           : chunks_[m.chunk - 1].uncompressed_size;
+    CHANGEDET_IO_CHECK(len <= region - m.where - kRecordHead,
+                       what << ": damaged MCAP (a message of " << len << " bytes runs past its "
+                            << (m.chunk ? "chunk" : "file") << ")");
     out.resize(static_cast<std::size_t>(len - kMessageHead));
     get(m.where + sizeof head, out.data(), out.size());
   }
@@ -361,18 +367,24 @@ class McapStorage : public Storage {
     };
     for (std::uint64_t pos = 0; pos < end;) {
       const auto [op, len] = record_head(get, pos, end, where);
-      const std::string at = where + ", record at byte " + std::to_string(pos);
-      if (op == kSchema || op == kChannel) {
-        const std::vector<std::uint8_t> body = content(get, pos, len, at);
-        op == kSchema ? add_schema(body, at) : add_channel(body, at);
-      } else if (op == kMessage) {
-        CHANGEDET_IO_CHECK(len >= kMessageHead, at << ": damaged MCAP (a " << len << "-byte message record)");
-        std::uint8_t h[kMessageHead];
-        get(pos + kRecordHead, h, kMessageHead);
-        add_message(static_cast<std::uint16_t>(le(h, 2)), le(h + 6, 8), static_cast<std::uint32_t>(k + 1), pos,
-                    next_order_++, at);
-      }
+      take_record(get, op, pos, len, static_cast<std::uint32_t>(k + 1), where + ", record at byte " + std::to_string(pos));
       pos += kRecordHead + len;
+    }
+  }
+
+  // A Schema, Channel or Message record at `pos` (of the file: chunk 0, or of chunk number
+  // `chunk`) is registered; others are skipped.
+  template <typename Get>
+  void take_record(Get&& get, std::uint8_t op, std::uint64_t pos, std::uint64_t len, std::uint32_t chunk,
+                   const std::string& at) {
+    if (op == kSchema || op == kChannel) {
+      const std::vector<std::uint8_t> body = content(get, pos, len, at);
+      op == kSchema ? add_schema(body, at) : add_channel(body, at);
+    } else if (op == kMessage) {
+      CHANGEDET_IO_CHECK(len >= kMessageHead, at << ": damaged MCAP (a " << len << "-byte message record)");
+      std::uint8_t h[kMessageHead];
+      get(pos + kRecordHead, h, kMessageHead);
+      add_message(static_cast<std::uint16_t>(le(h, 2)), le(h + 6, 8), chunk, pos, next_order_++, at);
     }
   }
 
@@ -392,19 +404,12 @@ class McapStorage : public Storage {
                                                         << ", not a header)");
       first = false;
       if (len > size_ - pos - kRecordHead) break;  // cut
-      const std::string at = file_ + ": record at byte " + std::to_string(pos);
       if (op == kDataEnd || op == kFooter) break;
-      if (op == kSchema || op == kChannel) {
-        const std::vector<std::uint8_t> body = content(get, pos, len, at);
-        op == kSchema ? add_schema(body, at) : add_channel(body, at);
-      } else if (op == kMessage) {
-        CHANGEDET_IO_CHECK(len >= kMessageHead, at << ": damaged MCAP (a " << len << "-byte message record)");
-        std::uint8_t m[kMessageHead];
-        get(pos + kRecordHead, m, kMessageHead);
-        add_message(static_cast<std::uint16_t>(le(m, 2)), le(m + 6, 8), 0, pos, next_order_++, at);
-      } else if (op == kChunk) {
+      if (op == kChunk) {
         chunks_.push_back(parse_chunk(pos, len));
         scan_chunk(chunks_.size() - 1);
+      } else {
+        take_record(get, op, pos, len, 0, file_ + ": record at byte " + std::to_string(pos));
       }
       pos += kRecordHead + len;
     }
@@ -436,8 +441,7 @@ class McapStorage : public Storage {
       const auto [op, len] = record_head(get, pos, footer, file_);
       const std::string at = file_ + ": summary record at byte " + std::to_string(pos);
       if (op == kSchema || op == kChannel) {
-        const std::vector<std::uint8_t> body = content(get, pos, len, at);
-        op == kSchema ? add_schema(body, at) : add_channel(body, at);
+        take_record(get, op, pos, len, 0, at);
       } else if (op == kChunkIndex) {
         const std::vector<std::uint8_t> body = content(get, pos, len, at);
         Fields f(body.data(), body.size(), at + " (chunk index)");

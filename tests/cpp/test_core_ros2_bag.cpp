@@ -217,16 +217,32 @@ TEST_CASE("Ros2BagSequence refuses damaged MCAP files", "[core][ros2_bag][bad_in
   // An lz4 chunk declaring more uncompressed bytes than it holds.
   const std::string big = copy_of("lz4.mcap", "big.mcap");
   b = bytes_of(big);
+  // A little-endian u64 of b.
+  const auto u64_at = [&](std::size_t at) {
+    std::uint64_t v = 0;
+    for (int k = 7; k >= 0; --k) v = (v << 8) | static_cast<std::uint8_t>(b[at + k]);
+    return v;
+  };
   std::size_t chunk = 8;
-  while (b[chunk] != 0x06) {  // the first chunk record after the header
-    std::uint64_t len = 0;
-    for (int k = 7; k >= 0; --k) len = (len << 8) | static_cast<std::uint8_t>(b[chunk + 1 + k]);
-    chunk += 9 + len;
-  }
+  while (b[chunk] != 0x06) chunk += 9 + u64_at(chunk + 1);  // the first chunk record after the header
   b[chunk + 9 + 16 + 2] = static_cast<char>(b[chunk + 9 + 16 + 2] + 1);  // uncompressed size + 65536
   write_bytes(big, b);
   CHANGEDET_REJECTS_IO("Sequence::Open", "an lz4 chunk of a wrong uncompressed size",
                        Sequence::Open(big, SequenceOptions{"/camera/image_raw", "", ""}), "the chunk declares");
+
+  // A message record of an uncompressed chunk (reached through its message index) declaring
+  // 2^40 more bytes: refused from its chunk's size before a buffer is sized for it.
+  const std::string longer = copy_of("plain.mcap", "longer.mcap");
+  b = bytes_of(longer);
+  chunk = 8;
+  while (b[chunk] != 0x06) chunk += 9 + u64_at(chunk + 1);
+  REQUIRE(b[chunk + 9 + 28] == 0);  // no compression name
+  std::size_t message = chunk + 9 + 32 + 8;  // the chunk's first record
+  while (b[message] != 0x05) message += 9 + u64_at(message + 1);
+  b[message + 1 + 5] = static_cast<char>(b[message + 1 + 5] + 1);
+  write_bytes(longer, b);
+  CHANGEDET_REJECTS_IO("Sequence::Open", "a message record longer than its chunk", Sequence::Open(longer),
+                       "runs past its chunk");
 }
 
 TEST_CASE("Ros2BagSequence reads rosbag2 .db3 files written by Python's sqlite3", "[core][ros2_bag]") {
