@@ -201,6 +201,20 @@ def write_bag(seq, out, encoding="mono8", topic=None, camera_info=True, poses="o
     return topic
 
 
+def seed_folder(tmp):
+    """The sequence folder of the fuzz seeds (also ros2_writer.py's): two random 16x12 images,
+    calib.txt, poses.txt."""
+    seq = pathlib.Path(tmp) / "seq"
+    (seq / "images").mkdir(parents=True)
+    rng = np.random.default_rng(1)
+    for i in range(2):
+        img = rng.integers(0, 255, (12, 16, 3), dtype=np.uint8)
+        cv2.imwrite(str(seq / "images" / f"{i:06d}.png"), img)
+    (seq / "calib.txt").write_text("20 20 8 6\n")
+    (seq / "poses.txt").write_text("".join(f"1 0 0 {i} 0 1 0 0 0 0 1 {0.5 * i}\n" for i in range(2)))
+    return seq
+
+
 def write_seeds(out_dir):
     """Tiny bags (< 20 KB) of two 16x12 images for the fuzz corpus (fuzz_bag's input format: an
     options byte, then the bag): every image encoding kind, pose message and chunk compression."""
@@ -208,14 +222,7 @@ def write_seeds(out_dir):
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
-        seq = pathlib.Path(tmp) / "seq"
-        (seq / "images").mkdir(parents=True)
-        rng = np.random.default_rng(1)
-        for i in range(2):
-            img = rng.integers(0, 255, (12, 16, 3), dtype=np.uint8)
-            cv2.imwrite(str(seq / "images" / f"{i:06d}.png"), img)
-        (seq / "calib.txt").write_text("20 20 8 6\n")
-        (seq / "poses.txt").write_text("".join(f"1 0 0 {i} 0 1 0 0 0 0 1 {0.5 * i}\n" for i in range(2)))
+        seq = seed_folder(tmp)
         # (encoding, chunk compression, poses, CameraInfo): the message definitions in the
         # connection records take most of the bytes, so each seed has few topics.
         cases = [("mono8", "none", "odometry", False), ("bgr8", "lz4", "pose_stamped", False),

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-from bag_writer import camera_namespace, quaternion, read_folder  # noqa: E402
+from bag_writer import camera_namespace, quaternion, read_folder, seed_folder  # noqa: E402
 
 try:
     import lz4.frame
@@ -249,13 +249,7 @@ def write_seeds(kind, out_dir):
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
-        seq = pathlib.Path(tmp) / "seq"
-        (seq / "images").mkdir(parents=True)
-        rng = np.random.default_rng(1)
-        for i in range(2):
-            cv2.imwrite(str(seq / "images" / f"{i:06d}.png"), rng.integers(0, 255, (12, 16, 3), dtype=np.uint8))
-        (seq / "calib.txt").write_text("20 20 8 6\n")
-        (seq / "poses.txt").write_text("".join(f"1 0 0 {i} 0 1 0 0 0 0 1 {0.5 * i}\n" for i in range(2)))
+        seq = seed_folder(tmp)
         if kind == "mcap":
             cases = [("mono8", "none", True), ("bgr8", "lz4", True), ("file", "none", False), ("rgb8", "lz4", False)]
             for k, (enc, comp, summary) in enumerate(cases):

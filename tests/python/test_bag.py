@@ -74,6 +74,49 @@ def map_info(exe, path):
     return json.loads(r.stdout)
 
 
+def compare_maps(exe, ref, other, allowed=("map.frames", "egomotion.odometry")):
+    """The same frames, keyframes, words and parameters; every section byte for byte except the
+    frame table, whose image paths are empty for a bag (its frames are no files), and the
+    odometry, which records each frame's time in ms (two builds of the same folder differ there
+    too) and, with poses, a metric scale from poses that went through a quaternion in the bag
+    (equal to 1e-9, not to the last bit). Used by test_ros2_bag.py too."""
+    ri, info = map_info(exe, ref), map_info(exe, other)
+    for key in ("frames", "keyframes", "motion_words", "vocabulary_words", "parameters"):
+        assert info[key] == ri[key], (other, key)
+    a, b = cd.MapFileReader(str(ref)), cd.MapFileReader(str(other))
+    names = [n for n, _ in a.sections()]
+    assert names == [n for n, _ in b.sections()]
+    differing = [n for n in names if a.read(n) != b.read(n)]
+    assert set(differing) <= set(allowed) and "map.frames" in differing, (other, differing)
+    return differing
+
+
+def evaluate_outputs(exe, runs, tmp_path):
+    """`evaluate --max-tasks 3 --json` of each (name, args) run: name -> its JSON."""
+    out = {}
+    for name, args in runs:
+        r = run(exe, "evaluate", *args, "--max-tasks", "3", "--json", tmp_path / f"{name}.json")
+        assert r.returncode == 0, r.stderr
+        out[name] = json.loads((tmp_path / f"{name}.json").read_text())
+    return out
+
+
+EVALUATE_KEYS = ("tasks", "boxes", "iair", "iair_without_motion_prior", "localization")
+
+
+def check_cli_topics(exe, two, tmp_path):
+    """The CLI on a bag of two image topics (/camera/image_raw, /left/image_raw) of 8 frames."""
+    r = run(exe, "odometry", "--sequence", two, "--json", tmp_path / "o.json")
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "2 image topics" in lines[0] and "/left/image_raw" in lines[0] and "--topic" in lines[0]
+    r = run(exe, "odometry", "--sequence", two, "--topic", "/camera/image_raw", "--json", tmp_path / "o.json")
+    assert r.returncode == 0, r.stderr
+    assert len(json.loads((tmp_path / "o.json").read_text())["frames"]) == 8
+    r = run(exe, "vocab", "train", "--sequence", two, "--topic", "/nope", "--out", tmp_path / "v.voc")
+    assert r.returncode == 1 and "/nope is not a topic" in r.stderr
+
+
 def test_map_build_from_a_bag_equals_the_folder(town, tmp_path):
     exe, data, bags = town
     maps = {}
@@ -93,25 +136,9 @@ def test_map_build_from_a_bag_equals_the_folder(town, tmp_path):
         r = run(exe, "map", "build", *args, "--out", out)
         assert r.returncode == 0, r.stderr
 
-    def compare(ref, name, allowed):
-        # The same frames, keyframes, words and parameters; every section byte for byte except
-        # the frame table, whose image paths are empty for a bag (its frames are no files), and
-        # the odometry, which records each frame's time in ms (two builds of the same folder
-        # differ there too) and, with poses, a metric scale from poses that went through a
-        # quaternion in the bag (equal to 1e-9, not to the last bit).
-        ri, info = map_info(exe, maps[ref]), map_info(exe, maps[name])
-        for key in ("frames", "keyframes", "motion_words", "vocabulary_words", "parameters"):
-            assert info[key] == ri[key], (name, key)
-        a, b = cd.MapFileReader(str(maps[ref])), cd.MapFileReader(str(maps[name]))
-        names = [n for n, _ in a.sections()]
-        assert names == [n for n, _ in b.sections()]
-        differing = [n for n in names if a.read(n) != b.read(n)]
-        assert set(differing) <= allowed and "map.frames" in differing, (name, differing)
-        return differing
-
     # The bag of the folder's own JPEG bytes: the same map.
     for ref, name in (("bare_folder", "bare_file"), ("folder", "file")):
-        compare(ref, name, {"map.frames", "egomotion.odometry"})
+        compare_maps(exe, maps[ref], maps[name])
     # The mono8 bag holds the folder's images decoded in grey: the same keyframes, but the BoLCF
     # and SBoW sections differ (a map build reads colour frames for them, and a grey frame made
     # colour is not the colour frame).
@@ -121,14 +148,10 @@ def test_map_build_from_a_bag_equals_the_folder(town, tmp_path):
 
 def test_evaluate_on_a_bag_equals_the_folder(town, tmp_path):
     exe, data, bags = town
-    out = {}
-    for name, args in (("folder", ["--dataset", data]),
-                       ("bag", ["--dataset", bags["file"], "--tasks", data / "tasks.json",
-                                "--topic", "/camera/image_raw/compressed"])):
-        r = run(exe, "evaluate", *args, "--max-tasks", "3", "--json", tmp_path / f"{name}.json")
-        assert r.returncode == 0, r.stderr
-        out[name] = json.loads((tmp_path / f"{name}.json").read_text())
-    for key in ("tasks", "boxes", "iair", "iair_without_motion_prior", "localization"):
+    out = evaluate_outputs(exe, (("folder", ["--dataset", data]),
+                                 ("bag", ["--dataset", bags["file"], "--tasks", data / "tasks.json",
+                                          "--topic", "/camera/image_raw/compressed"])), tmp_path)
+    for key in EVALUATE_KEYS:
         assert out["bag"][key] == out["folder"][key], key
     r = run(exe, "evaluate", "--dataset", bags["file"])
     assert r.returncode == 2 and "--tasks" in r.stderr
@@ -138,17 +161,9 @@ def test_cli_topics(town, tmp_path):
     exe, data, bags = town
     two = tmp_path / "two.bag"
     bag_writer.write_bag(data, two, encoding="mono8", frames=8, extra_image_topic="/left/image_raw")
-    r = run(exe, "odometry", "--sequence", two, "--json", tmp_path / "o.json")
-    assert r.returncode == 1
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "2 image topics" in lines[0] and "/left/image_raw" in lines[0] and "--topic" in lines[0]
-    r = run(exe, "odometry", "--sequence", two, "--topic", "/camera/image_raw", "--json", tmp_path / "o.json")
-    assert r.returncode == 0, r.stderr
-    assert len(json.loads((tmp_path / "o.json").read_text())["frames"]) == 8
+    check_cli_topics(exe, two, tmp_path)
     r = run(exe, "map", "build", "--sequence", data, "--topic", "/camera/image_raw", "--out", tmp_path / "x.map")
     assert r.returncode == 2 and "not a ROS bag" in r.stderr
-    r = run(exe, "vocab", "train", "--sequence", two, "--topic", "/nope", "--out", tmp_path / "v.voc")
-    assert r.returncode == 1 and "/nope is not a topic" in r.stderr
 
 
 def test_bad_bags(town, tmp_path, tried):

@@ -3,7 +3,6 @@ into MCAP files and rosbag2 .db3 files at test time (ros2_writer.py: a minimal M
 published format and Python's sqlite3, independent of the C++ reader) reads back as the same images,
 and `map build` / `evaluate` on the bag give what they give on the folder. The committed MCAP
 fixtures (tests/fixtures/ros2, written by @mcap/core) open from Python too."""
-import json
 import pathlib
 import shutil
 import sys
@@ -15,7 +14,7 @@ import changedet as cd
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import ros2_writer  # noqa: E402
-from test_bag import map_info, run  # noqa: E402
+from test_bag import EVALUATE_KEYS, check_cli_topics, compare_maps, evaluate_outputs, run  # noqa: E402
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "ros2"
 
@@ -74,32 +73,20 @@ def test_map_build_from_a_ros2_bag_equals_the_folder(town, tmp_path):
         maps[name] = tmp_path / f"{name}.map"
         r = run(exe, "map", "build", "--sequence", src, "--out", maps[name])
         assert r.returncode == 0, r.stderr
-    # As for ROS 1 (test_bag.py): every section equal but the frame table (a bag's frames have no
-    # image paths) and the odometry (build times; a metric scale through quaternions, to 1e-9).
-    ref = cd.MapFileReader(str(maps["folder"]))
-    names = [n for n, _ in ref.sections()]
+    # As for ROS 1: every section equal but the frame table and the odometry (test_bag.compare_maps).
     for name in ("mcap", "db3"):
-        a, b = map_info(exe, maps["folder"]), map_info(exe, maps[name])
-        for key in ("frames", "keyframes", "motion_words", "vocabulary_words", "parameters"):
-            assert a[key] == b[key], (name, key)
-        other = cd.MapFileReader(str(maps[name]))
-        assert names == [n for n, _ in other.sections()]
-        differing = {n for n in names if ref.read(n) != other.read(n)}
-        assert differing <= {"map.frames", "egomotion.odometry"} and "map.frames" in differing, (name, differing)
+        compare_maps(exe, maps["folder"], maps[name])
 
 
 def test_evaluate_on_a_ros2_bag_equals_the_folder(town, tmp_path):
     exe, data, bags = town
-    out = {}
-    for name, args in (("folder", ["--dataset", data]),
-                       ("mcap", ["--dataset", bags["mcap"], "--tasks", data / "tasks.json",
-                                 "--topic", "/camera/image_raw/compressed"]),
-                       ("db3", ["--dataset", bags["folder_db3"], "--tasks", data / "tasks.json"])):
-        r = run(exe, "evaluate", *args, "--max-tasks", "3", "--json", tmp_path / f"{name}.json")
-        assert r.returncode == 0, r.stderr
-        out[name] = json.loads((tmp_path / f"{name}.json").read_text())
+    out = evaluate_outputs(exe, (("folder", ["--dataset", data]),
+                                 ("mcap", ["--dataset", bags["mcap"], "--tasks", data / "tasks.json",
+                                           "--topic", "/camera/image_raw/compressed"]),
+                                 ("db3", ["--dataset", bags["folder_db3"], "--tasks", data / "tasks.json"])),
+                           tmp_path)
     for name in ("mcap", "db3"):
-        for key in ("tasks", "boxes", "iair", "iair_without_motion_prior", "localization"):
+        for key in EVALUATE_KEYS:
             assert out[name][key] == out["folder"][key], (name, key)
     r = run(exe, "evaluate", "--dataset", bags["mcap"])
     assert r.returncode == 2 and "--tasks" in r.stderr
@@ -109,16 +96,9 @@ def test_cli_topics_of_a_ros2_bag(town, tmp_path):
     exe, data, _ = town
     two = tmp_path / "two.mcap"
     ros2_writer.write_mcap(data, two, encoding="mono8", frames=8, extra_image_topic="/left/image_raw")
-    r = run(exe, "odometry", "--sequence", two, "--json", tmp_path / "o.json")
-    assert r.returncode == 1
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "2 image topics" in lines[0] and "/left/image_raw" in lines[0] and "--topic" in lines[0]
-    r = run(exe, "odometry", "--sequence", two, "--topic", "/camera/image_raw", "--pose-topic", "none",
-            "--json", tmp_path / "o.json")
-    assert r.returncode == 0, r.stderr
-    assert len(json.loads((tmp_path / "o.json").read_text())["frames"]) == 8
-    r = run(exe, "vocab", "train", "--sequence", two, "--topic", "/nope", "--out", tmp_path / "v.voc")
-    assert r.returncode == 1 and "/nope is not a topic" in r.stderr
+    check_cli_topics(exe, two, tmp_path)
+    r = run(exe, "odometry", "--sequence", two, "--topic", "/left/image_raw", "--json", tmp_path / "o.json")
+    assert r.returncode == 1 and "no intrinsics" in r.stderr  # no /left/camera_info
 
 
 def test_mcap_fixtures_of_another_writer(tmp_path, tried):
