@@ -4,6 +4,7 @@
 
 #include "changedet/bolcf.hpp"
 #include "changedet/core.hpp"
+#include "changedet/image_difference.hpp"
 #include "cli.hpp"
 
 namespace changedet::cli {
@@ -40,6 +41,8 @@ int run(const Args& a) {
   // Tm the map's motion vocabulary uses (calibrated at build time unless set).
   out["motion_tm"] = meta.contains("motion_tm") ? meta.at("motion_tm").as_number() : 0.0;
   out["parameters"] = meta.contains("parameters") ? meta.at("parameters") : Json::object();
+  // A static camera's map holds its background model (docs/scoring.md, "Static cameras").
+  out["background_model"] = map.has_section(imgdiff::BackgroundModel::kSection);
   // The vocabulary: stored in the map (its words) or referenced (hash + file name; the file's
   // bytes are separate from `bytes`). A referenced file is located and its hash checked.
   Json vocab = Json::object();
@@ -92,6 +95,8 @@ int run(const Args& a) {
   if (out.at("motion_tm").as_number() > 0)
     std::cout << "  " << std::left << std::setw(18) << "motion_tm" << out.at("motion_tm").as_number()
               << " px (at 1024 px width)\n";
+  if (out.at("background_model").as_bool())
+    std::cout << "  background_model  yes (one static viewpoint: its per-pixel median and spread)\n";
   std::cout << "  sections:\n";
   for (const auto& s : map.sections())
     std::cout << "    " << std::left << std::setw(32) << s.name << std::right << std::setw(14) << s.size

@@ -42,6 +42,8 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
           "which scorer detect uses: 'verified' (default), 'paper', 'paper_noprior', 'random'")
       .def_readwrite("verified", &ChangeDetectorOptions::verified)
       .def_readwrite("regions", &ChangeDetectorOptions::regions)
+      .def_readwrite("background", &ChangeDetectorOptions::background,
+                     "a static camera's background model (BackgroundModelOptions)")
       .def_readwrite("learn_motion_prior", &ChangeDetectorOptions::learn_motion_prior)
       .def_readwrite("focal_guess", &ChangeDetectorOptions::focal_guess)
       .def_readwrite("unreadable_frames", &ChangeDetectorOptions::unreadable_frames,
@@ -60,6 +62,8 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def_readonly("vocabulary_words", &MapBuildStats::vocabulary_words)
       .def_readonly("vocabulary_trained_on_map", &MapBuildStats::vocabulary_trained_on_map)
       .def_readonly("intrinsics_guessed", &MapBuildStats::intrinsics_guessed)
+      .def_readonly("background_model", &MapBuildStats::background_model,
+                    "the map is one static viewpoint and holds its background model")
       .def_readonly("skipped_frames", &MapBuildStats::skipped_frames, "frames left out (UnreadableFrames.SKIP)")
       .def_property_readonly("ms", [](const MapBuildStats& s) { return ms_dict(s.ms); });
 
@@ -215,6 +219,13 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def_property_readonly(
           "image_size", [](const ChangeDetector& d) { return py::make_tuple(d.image_size().width, d.image_size().height); },
           "(width, height) of the map's images; (0, 0) without a map")
+      .def_property_readonly(
+          "background_model",
+          [](const ChangeDetector& d) {
+            return d.background_model() ? std::make_shared<imgdiff::BackgroundModel>(*d.background_model())
+                                        : std::shared_ptr<imgdiff::BackgroundModel>();
+          },
+          "the static camera's BackgroundModel when the map is one static viewpoint, else None")
       .def_property_readonly("frames", &ChangeDetector::frames)
       .def("keyframes", &ChangeDetector::keyframes)
       .def_property_readonly("motion_prior",

@@ -71,3 +71,149 @@ TEST_CASE("sample reads bilinearly and clamps to the border", "[image_difference
   bad.sigma = -1;
   REQUIRE_THROWS_WITH(bad.check(), Catch::Contains("sigma"));
 }
+
+namespace {
+// Frames of a static camera: the scene with sensor noise and an object at another place each frame.
+std::vector<cv::Mat> static_frames(int n, int noise_seed = 3) {
+  const cv::Mat clean = scene(0, 0);
+  std::vector<cv::Mat> frames;
+  cv::RNG rng(noise_seed);
+  for (int k = 0; k < n; ++k) {
+    cv::Mat noise(clean.size(), CV_16S);
+    rng.fill(noise, cv::RNG::NORMAL, 0, 2);
+    cv::Mat f;
+    clean.convertTo(f, CV_16S);
+    f += noise;
+    f.convertTo(f, CV_8U);
+    f(cv::Rect(10 + 20 * k % 200, 20, 16, 16)).setTo(cv::Scalar(0));
+    frames.push_back(f);
+  }
+  return frames;
+}
+}  // namespace
+
+TEST_CASE("typical_difference separates a static camera from a moving one", "[image_difference]") {
+  const auto still = static_frames(9);
+  const double s = imgdiff::typical_difference(still, imgdiff::median_background(still));
+  std::vector<cv::Mat> moving;
+  for (int k = 0; k < 9; ++k) moving.push_back(scene(6 * k, 4 * k));
+  const double m = imgdiff::typical_difference(moving, imgdiff::median_background(moving));
+  INFO("static " << s << ", moving " << m);
+  REQUIRE(s <= 2);
+  REQUIRE(m > 6);
+  REQUIRE_THROWS_WITH(imgdiff::typical_difference({}, still[0]), Catch::Contains("no frames"));
+  REQUIRE_THROWS_WITH(imgdiff::typical_difference({cv::Mat(5, 5, CV_8U, cv::Scalar(0))}, still[0]),
+                      Catch::Contains("median's size"));
+}
+
+TEST_CASE("BackgroundModel: a static camera's median and spread; nothing for a moving camera", "[image_difference]") {
+  const auto frames = static_frames(11);
+  double difference = -1;
+  const auto model = imgdiff::BackgroundModel::Create(frames, {}, &difference);
+  REQUIRE(model);
+  REQUIRE(difference <= 2);
+  REQUIRE(model->image_size() == frames[0].size());
+  REQUIRE(model->frames() == 11);
+  REQUIRE(model->median().size() == frames[0].size());
+  // The median is the clean scene within the noise; the spread is about the noise's sigma (2).
+  REQUIRE(cv::norm(model->median(), scene(0, 0), cv::NORM_L1) / frames[0].total() < 1.5);
+  const double spread = cv::mean(model->spread())[0];
+  INFO("mean spread " << spread);
+  REQUIRE(spread > 0.8);
+  REQUIRE(spread < 4);
+  std::vector<cv::Mat> moving;
+  for (int k = 0; k < 6; ++k) moving.push_back(scene(6 * k, 4 * k));
+  REQUIRE_FALSE(imgdiff::BackgroundModel::Create(moving));
+  REQUIRE(model->matches({frames[2]}, 6.0));
+  REQUIRE_FALSE(model->matches({scene(40, 30)}, 6.0));
+  // A larger image is stored at most max_side pixels on its longer side.
+  imgdiff::BackgroundModelOptions small;
+  small.max_side = 120;
+  const auto reduced = imgdiff::BackgroundModel::Create(frames, small);
+  REQUIRE(reduced);
+  REQUIRE(reduced->median().cols == 120);
+  REQUIRE(reduced->image_size() == frames[0].size());
+  REQUIRE_THROWS_WITH(imgdiff::BackgroundModel::Create({frames[0]}), Catch::Contains("at least 2 frames"));
+  imgdiff::BackgroundModelOptions bad;
+  bad.noise_floor = 0;
+  REQUIRE_THROWS_WITH(imgdiff::BackgroundModel::Create(frames, bad), Catch::Contains("noise_floor"));
+}
+
+TEST_CASE("BackgroundModel::evidence marks a new object, not a global brightness change or a cast shadow",
+          "[image_difference]") {
+  const auto frames = static_frames(11);
+  const auto model = imgdiff::BackgroundModel::Create(frames);
+  REQUIRE(model);
+  cv::Mat query = frames[4].clone();
+  query(cv::Rect(150, 100, 24, 24)).setTo(cv::Scalar(250));                   // a new object
+  cv::Mat shadow = query(cv::Rect(40, 120, 40, 30));
+  shadow.convertTo(shadow, CV_8U, 0.6);                                        // a shadow on textured ground
+  const cv::Mat e = model->evidence(query);
+  REQUIRE(e.type() == CV_32F);
+  REQUIRE(e.size() == query.size());
+  const auto v = imgdiff::sample(e, {{162, 112}, {200, 60}, {60, 135}});
+  INFO("object " << v[0] << ", background " << v[1] << ", shadow " << v[2]);
+  REQUIRE(v[0] > 10);
+  REQUIRE(v[1] < 2);
+  imgdiff::BackgroundModelOptions no_shadow_rule;
+  no_shadow_rule.shadow_weight = 1;
+  const float shadow_plain = imgdiff::sample(model->evidence(query, no_shadow_rule), {{60, 135}})[0];
+  REQUIRE(v[2] < 0.5 * shadow_plain);
+  // Everything 20 grey levels brighter: the same evidence (the offset absorbs it).
+  cv::Mat brighter;
+  query.convertTo(brighter, CV_8U, 1, 20);
+  const auto w = imgdiff::sample(model->evidence(brighter), {{162, 112}, {200, 60}});
+  REQUIRE(w[1] < 2.5);
+  REQUIRE(w[0] > 0.5 * v[0]);
+  // A query of another size: evidence at its own size.
+  cv::Mat half;
+  cv::resize(query, half, cv::Size(), 0.5, 0.5, cv::INTER_AREA);
+  const cv::Mat eh = model->evidence(half);
+  REQUIRE(eh.size() == half.size());
+  REQUIRE(imgdiff::sample(eh, {{81, 56}})[0] > 5);
+}
+
+TEST_CASE("BackgroundModel bytes round-trip; corrupt bytes are an IoError", "[image_difference]") {
+  const auto model = imgdiff::BackgroundModel::Create(static_frames(7));
+  REQUIRE(model);
+  const std::vector<std::uint8_t> bytes = model->bytes();
+  const auto back = imgdiff::BackgroundModel::Read(bytes.data(), bytes.size(), "test");
+  REQUIRE(back.image_size() == model->image_size());
+  REQUIRE(back.frames() == 7);
+  REQUIRE(cv::norm(back.median(), model->median(), cv::NORM_INF) == 0);
+  REQUIRE(cv::norm(back.spread(), model->spread(), cv::NORM_INF) < 1e-4);
+  for (std::size_t cut : {std::size_t(0), std::size_t(3), std::size_t(20), bytes.size() - 1})
+    REQUIRE_THROWS_AS(imgdiff::BackgroundModel::Read(bytes.data(), cut, "test"), IoError);
+  auto newer = bytes;
+  newer[0] = 9;
+  REQUIRE_THROWS_WITH(imgdiff::BackgroundModel::Read(newer.data(), newer.size(), "m.map"),
+                      Catch::Contains("m.map") && Catch::Contains("newer changedet"));
+  auto longer = bytes;
+  longer.push_back(0);
+  REQUIRE_THROWS_WITH(imgdiff::BackgroundModel::Read(longer.data(), longer.size(), "m.map"), Catch::Contains("trailing"));
+  // An image size smaller than the stored median is refused.
+  auto shrunk = bytes;
+  shrunk[4] = 10, shrunk[5] = 0, shrunk[6] = 0, shrunk[7] = 0;
+  REQUIRE_THROWS_WITH(imgdiff::BackgroundModel::Read(shrunk.data(), shrunk.size(), "m.map"), Catch::Contains("larger than"));
+}
+
+TEST_CASE("change_blobs: connected areas above the threshold, highest first, small ones dropped", "[image_difference]") {
+  cv::Mat e(100, 120, CV_32F, cv::Scalar(0));
+  e(cv::Rect(10, 10, 20, 15)).setTo(cv::Scalar(5));
+  e.at<float>(12, 14) = 9;
+  e(cv::Rect(60, 50, 30, 30)).setTo(cv::Scalar(12));
+  e(cv::Rect(100, 90, 2, 2)).setTo(cv::Scalar(50));  // 4 pixels: below min_area
+  const auto blobs = imgdiff::change_blobs(e, 4.0f, 16);
+  REQUIRE(blobs.size() == 2);
+  REQUIRE(blobs[0].peak_value == 12);
+  REQUIRE(blobs[0].box.x0 == 60);
+  REQUIRE(blobs[0].box.x1 == 90);
+  REQUIRE(blobs[0].area == 900);
+  REQUIRE(blobs[1].peak_value == 9);
+  REQUIRE(blobs[1].peak.x == 14);
+  REQUIRE(blobs[1].peak.y == 12);
+  REQUIRE(blobs[1].box.y1 == 25);
+  REQUIRE(imgdiff::change_blobs(e, 100.0f, 1).empty());
+  REQUIRE_THROWS_WITH(imgdiff::change_blobs(cv::Mat(), 1.0f, 1), Catch::Contains("CV_32F"));
+  REQUIRE_THROWS_WITH(imgdiff::change_blobs(e, 1.0f, 0), Catch::Contains("min_area"));
+}

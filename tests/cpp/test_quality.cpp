@@ -2,9 +2,12 @@
 // set (map traversal + query traversal under other lighting, 640x480), the verified scorer
 // must beat the paper's scorer and the flow-difference baseline on the same localization and
 // the same points, by a margin. The same map serves the facade's region and query-size tests.
+#include <algorithm>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "changedet/changedet.hpp"
@@ -62,6 +65,7 @@ const PairSet& pair_set() {
 TEST_CASE("the verified scorer beats the paper's scorer and flow_difference on a simulated pair", "[quality][sim]") {
   const PairSet& p = pair_set();
   const ChangeDetector det = ChangeDetector::load(p.map);
+  REQUIRE(det.background_model() == nullptr);  // a moving camera: no background model
   const eval::TaskSet tasks = eval::TaskSet::Read(p.dir + "/tasks.json");
   EvaluationOptions eo;
   eo.scorers = {"paper", "paper_noprior", "flow_difference", "random"};
@@ -233,4 +237,102 @@ TEST_CASE("the stream refuses bad frames and keeps its state", "[stream][sim]") 
   REQUIRE_THROWS_WITH(DetectionStream(ChangeDetector()), Catch::Contains("no map"));
   REQUIRE_THROWS_WITH(parse_stream_references("best"), Catch::Contains("checked, posterior, single"));
   REQUIRE(parse_stream_references("posterior") == StreamReferences::Posterior);
+}
+
+namespace {
+// A changedet dataset from one sbi2015-mini sequence, as scripts/datasets/make_sbi2015.py makes
+// it: the first half of the frames is the map (images/), the second half the queries, each a
+// task whose boxes are the mask's components of value 255 with at least 16 pixels.
+std::string sbi_dataset(const std::string& sequence, const std::string& out) {
+  namespace fs = std::filesystem;
+  std::vector<fs::path> inputs;
+  for (const auto& e : fs::directory_iterator(sequence + "/input")) inputs.push_back(e.path());
+  std::sort(inputs.begin(), inputs.end());
+  fs::create_directories(out + "/images");
+  fs::create_directories(out + "/query");
+  const std::size_t half = inputs.size() / 2;
+  eval::TaskSet tasks;
+  tasks.exclusion = 0;
+  for (std::size_t i = 0; i < inputs.size(); ++i) {
+    if (i < half) {
+      char name[32];
+      std::snprintf(name, sizeof name, "%06zu.png", i);
+      fs::copy_file(inputs[i], out + "/images/" + name);
+      continue;
+    }
+    const std::string stem = inputs[i].stem().string();  // inNNNNNN
+    fs::copy_file(inputs[i], out + "/query/" + stem + ".png");
+    const cv::Mat mask = cv::imread(sequence + "/groundtruth/gt" + stem.substr(2) + ".png", cv::IMREAD_GRAYSCALE);
+    REQUIRE(!mask.empty());
+    cv::Mat labels, stats, centroids;
+    const int n = cv::connectedComponentsWithStats(mask == 255, labels, stats, centroids, 8, CV_32S);
+    eval::Task t;
+    t.query = "query/" + stem + ".png";
+    t.query_frame = static_cast<int>(half) - 1;
+    for (int c = 1; c < n; ++c) {
+      if (stats.at<int>(c, cv::CC_STAT_AREA) < 16) continue;
+      const int x = stats.at<int>(c, cv::CC_STAT_LEFT), y = stats.at<int>(c, cv::CC_STAT_TOP);
+      t.changes.emplace_back(x, y, x + stats.at<int>(c, cv::CC_STAT_WIDTH), y + stats.at<int>(c, cv::CC_STAT_HEIGHT));
+    }
+    tasks.tasks.push_back(std::move(t));
+  }
+  tasks.write(out + "/tasks.json");
+  return out;
+}
+}  // namespace
+
+TEST_CASE("a static camera's map keeps its background; the default scorer beats the image baselines on real video",
+          "[quality][static]") {
+  const std::string sequence = test::shared_data("sbi2015-mini/HighwayII");
+  CHANGEDET_REQUIRE_DATA(sequence);
+  const std::string dir = sbi_dataset(sequence, test::temp_dir("quality_sbi_highway2"));
+  ChangeDetectorOptions o;
+  o.egomotion.keyframe_step = 1;  // 25 map frames: every one is a reference
+  ChangeDetector built(o);
+  const MapBuildStats st = built.build_map(*Sequence::Open(dir));
+  REQUIRE(st.background_model);
+  REQUIRE(built.background_model() != nullptr);
+  REQUIRE(built.background_model()->image_size() == cv::Size(320, 240));
+  built.save(dir + "/map.map");
+  const ChangeDetector det = ChangeDetector::load(dir + "/map.map");
+  REQUIRE(det.background_model() != nullptr);
+  REQUIRE(cv::norm(det.background_model()->median(), built.background_model()->median(), cv::NORM_INF) == 0);
+
+  const eval::TaskSet tasks = eval::TaskSet::Read(dir + "/tasks.json");
+  EvaluationOptions eo;
+  eo.scorers = {"paper", "paper_noprior", "flow_difference", "median_background"};
+  const EvaluationReport rep = evaluate_tasks(det, tasks, dir, eo);
+  REQUIRE(rep.scorers.size() == 5);
+  const ScorerRow& v = rep.scorers[0];
+  REQUIRE(v.name == "verified");
+  for (const ScorerRow& other : rep.scorers) {
+    INFO(other.name << ": IAIR " << other.iair << " = " << other.iair / other.iair_ideal << " x ideal, AUC " << other.auc
+                    << ", AP30 " << other.regions30.ap);
+    REQUIRE(other.available);
+    if (other.name == "verified") continue;
+    // Measured 1.05x ideal against 1.57-2.0x, region AP30 0.79 against <= 0.16 (docs/quality.md).
+    CHECK(v.iair < other.iair);
+    CHECK((v.iair / v.iair_ideal - 1) <= 0.5 * (other.iair / other.iair_ideal - 1));
+    CHECK(v.regions30.ap >= other.regions30.ap + 0.3);
+  }
+  CHECK(v.regions30.ap >= 0.6);
+  CHECK(v.auc >= 0.9);
+
+  // detect: the regions are the background's blobs, in the query's own pixels.
+  const cv::Mat query = cv::imread(dir + "/" + tasks.tasks[5].query);
+  const DetectionResult r = det.detect(query);
+  REQUIRE(!r.regions.empty());
+  int hits = 0;
+  for (std::size_t k = 0; k < std::min<std::size_t>(3, r.regions.size()); ++k) {
+    REQUIRE(r.regions[k].features >= 1);
+    double best = 0;
+    for (const Box& b : tasks.tasks[5].changes) best = std::max(best, b.iou(r.regions[k].box));
+    hits += best >= 0.3;
+  }
+  CHECK(hits >= 2);
+  // Turned off at query time, the scorer is the verified scorer alone (no blob points).
+  ChangeDetectorOptions off = det.options();
+  off.background.enabled = false;
+  const ChangeDetector plain = ChangeDetector::load(dir + "/map.map", off);
+  REQUIRE(plain.detect(query).features.size() < r.features.size());
 }

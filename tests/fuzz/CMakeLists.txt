@@ -35,7 +35,7 @@ function(changedet_add_fuzz_target NAME)
 endfunction()
 
 changedet_add_fuzz_target(map_file MODULES core)
-changedet_add_fuzz_target(map_sections MODULES core egomotion motion_prior bolcf sbow)
+changedet_add_fuzz_target(map_sections MODULES core egomotion motion_prior bolcf sbow image_difference)
 changedet_add_fuzz_target(map_load MODULES core egomotion motion_prior bolcf sbow evaluation image_difference)
 changedet_add_fuzz_target(json MODULES core)
 changedet_add_fuzz_target(tasks MODULES core evaluation)

@@ -12,6 +12,7 @@
 //   bolcf.extractor          LocalFeatureOptions::from_json; a cheap dense extractor is run
 //   sbow.projection/index/kf KeyframeStore and every keyframe's load, RandomProjection
 //   egomotion.odometry       load_odometry
+//   image_difference.background  BackgroundModel::Read, evidence of a small image, change_blobs
 // Round trips are invariants: what a parser accepts, its writer must write back to the
 // same bytes (or, where the parser normalises, to bytes that parse to the same value).
 #include <cmath>
@@ -22,6 +23,7 @@
 #include "changedet/bolcf.hpp"
 #include "changedet/core.hpp"
 #include "changedet/egomotion.hpp"
+#include "changedet/image_difference.hpp"
 #include "changedet/motion_prior.hpp"
 #include "changedet/sbow.hpp"
 #include "fuzz_util.hpp"
@@ -207,5 +209,16 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   }
   if (r.has_section("sbow.index")) fuzz::accepts([&] { fuzz_keyframes(r); });
   if (r.has_section("egomotion.odometry")) fuzz::accepts([&] { fuzz_odometry(r); });
+  if (r.has_section(imgdiff::BackgroundModel::kSection)) {
+    const Bytes b = bytes_of(imgdiff::BackgroundModel::kSection);
+    fuzz::accepts([&] {
+      const auto model = imgdiff::BackgroundModel::Read(b.data(), b.size(), "background");
+      fuzz::expect(model.bytes() == b, "background: bytes() does not round-trip");
+      // Evidence of a small image of another size, and its blobs, must not fail on any model.
+      const cv::Mat evidence = model.evidence(probe_image());
+      fuzz::expect(evidence.size() == probe_image().size(), "background: evidence of another size");
+      imgdiff::change_blobs(evidence, 2.0f, 4);
+    });
+  }
   return 0;
 }

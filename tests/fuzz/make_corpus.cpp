@@ -115,6 +115,24 @@ void map_seeds(const std::string& work, const Sequence& seq) {
       if (c == '.') c = '_';
     put("map_sections", fname + ".sections", fuzz::make_section_list(one));
   }
+  // A static camera's background model (the tiny map is a moving camera's: made here from a
+  // still scene with noise).
+  {
+    std::vector<cv::Mat> still;
+    cv::RNG rng(5);
+    const cv::Mat base = seq.load_image(0, cv::IMREAD_GRAYSCALE);
+    for (int k = 0; k < 5; ++k) {
+      cv::Mat noise(base.size(), CV_8U);
+      rng.fill(noise, cv::RNG::UNIFORM, 0, 3);
+      still.push_back(base + noise);
+    }
+    imgdiff::BackgroundModelOptions bo;
+    bo.max_side = 64;
+    const auto model = imgdiff::BackgroundModel::Create(still, bo);
+    if (!model) throw std::runtime_error("make_corpus: the still frames made no background model");
+    put("map_sections", "image_difference_background.sections",
+          fuzz::make_section_list(Sections{{imgdiff::BackgroundModel::kSection, model->bytes()}}));
+  }
   // The keyframe store: projection + index + the first keyframe only.
   Sections store;
   for (const auto& s : all)

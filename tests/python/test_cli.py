@@ -46,6 +46,10 @@ def test_map_info_json(cli, tmp_path):
     assert {"name": "blob", "bytes": 100} in j["sections"]
     # No vocabulary in this map: nothing referenced outside it.
     assert j["bytes"] == os.path.getsize(path) and j["vocabulary_bytes"] == 0 and j["vocabulary"]["stored"] == "none"
+    assert j["background_model"] is False  # no image_difference.background section
+    w.add_section("image_difference.background", b"\0" * 8)
+    w.write(path)
+    assert json.loads(run(cli, "map", "info", path, "--json", "-").stdout)["background_model"] is True
 
 
 def test_map_info_runtime_error_exits_1_with_one_line(cli, tmp_path):
