@@ -161,22 +161,25 @@ loaded'''),
     new_markdown_cell("""\
 ## 6. The camera stream
 
-A robot sees a stream, not one image. `det.stream(...)` is the online detector: a filter over
+A robot sees a stream, not one image. `cd.DetectionStream(det)` (or the generator
+`det.stream(...)`) is the online detector: a filter over
 the map position (the stream's own odometry moves it, each frame's NBNN distances weigh it)
 that yields one `StreamFrame` per frame, with the posterior's top map frames, a confidence, a
 "lost" flag and the change regions. Here the last 30 frames of the route, which revisit the
-start of the loop, with their own neighbourhood left out of the map as before. The filter's
-best frame (blue) against each frame's own single-frame top-1 (grey)."""),
+start of the loop, with their own neighbourhood left out of the map as before.
+`cplot.stream` draws the posterior's top map frames per stream frame (coloured by weight), the
+filter's best frame (orange) and each frame's own single-frame top-1 (grey crosses);
+`cplot.posterior` the belief over the whole map after the last frame."""),
     new_code_cell('''\
 n = len(seq)
 so = cd.StreamOptions()
 so.detect.exclude_frame, so.detect.exclusion = n - 15, tasks["exclusion"] + 15
-frames = list(det.stream(((seq.load_image(i), float(i)) for i in range(n - 30, n)), so))
-fig, ax = plt.subplots(figsize=(7, 3))
-ax.plot([f.index for f in frames], [f.best_frame for f in frames], "o-", label="stream (best frame)")
-ax.plot([f.index for f in frames], [f.observation[0].frame for f in frames], "x", color="grey",
-        label="single frame top-1")
-ax.set_xlabel("stream frame"); ax.set_ylabel("map frame"); ax.legend(fontsize=8)
+stream = cd.DetectionStream(det, so)  # det.stream(images, so) is the same as a generator
+frames = [stream.push(seq.load_image(i), float(i)) for i in range(n - 30, n)]
+fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 3.2))
+cplot.stream(frames, det, ax=ax)
+cplot.posterior(stream, det, ax=ax2)
+fig.tight_layout()
 last = frames[-1]
 print(f"last frame: best map frame {last.best_frame}, confidence {last.confidence:.2f}, lost {last.lost}, "
       f"{len(last.regions)} change regions, {last.ms['total']:.0f} ms")'''),

@@ -4,6 +4,8 @@
     ax = cplot.overlay(result)                # features coloured by likelihood of change, best regions
     ax = cplot.regions(result)                # the change regions with their scores
     fig = cplot.fig_g(report)                 # the paper's Fig. G from an EvaluationReport
+    ax = cplot.stream(frames, detector)       # the stream's posterior along the map, frame by frame
+    ax = cplot.posterior(stream, detector)    # the stream's belief over the map now
 
 Each returns the matplotlib Axes (or Figure) so that it can be styled further; pass ax= to
 draw into an existing one. `image` defaults to the query image detect() kept on the result.
@@ -174,5 +176,63 @@ def localization(result, detector=None, ax=None):
         ax.plot(kf, np.zeros(len(kf)), "|", color="gray", label="keyframes")
     ax.set_xlabel("map frame")
     ax.set_ylabel("NBNN distance (smaller: closer)")
+    ax.legend(fontsize=8)
+    return ax
+
+
+def stream(frames, detector=None, ax=None, truth=None, cmap="viridis"):
+    """The camera stream's localization over time: for every StreamFrame (from
+    ``ChangeDetector.stream`` or ``DetectionStream.push``) its posterior's top map frames as
+    dots coloured by weight, the best frame as a line, each frame's own single-frame top-1 as
+    grey crosses, and lost frames shaded. `truth` (optional): the true map frame per stream
+    frame. With `detector`, the y axis spans the map. Returns the Axes."""
+    plt = _plt()
+    frames = list(frames)
+    ax = _axes(ax)
+    xs, ys, ws = [], [], []
+    for f in frames:
+        for fw in f.localization:
+            xs.append(f.index)
+            ys.append(fw.frame)
+            ws.append(fw.weight)
+    if xs:
+        order = np.argsort(ws)  # heaviest drawn last (on top)
+        sc = ax.scatter(np.asarray(xs)[order], np.asarray(ys)[order], c=np.asarray(ws)[order], s=14, cmap=cmap,
+                        vmin=0, vmax=max(max(ws), 1e-9), label="posterior (top frames)")
+        plt.colorbar(sc, ax=ax, fraction=0.046, pad=0.02, label="posterior weight")
+    ax.plot([f.index for f in frames], [f.best_frame for f in frames], "-", color="tab:orange", lw=1.2, label="best")
+    obs = [(f.index, f.observation[0].frame) for f in frames if len(f.observation)]
+    if obs:
+        ox, oy = zip(*obs)
+        ax.scatter(ox, oy, marker="x", s=12, color="gray", label="single frame top-1")
+    for f in frames:
+        if f.lost:
+            ax.axvspan(f.index - 0.5, f.index + 0.5, color="tab:red", alpha=0.12, lw=0)
+    if truth is not None:
+        ax.plot([f.index for f in frames], list(truth), "--", color="black", lw=1, label="truth")
+    if detector is not None:
+        ax.set_ylim(-1, len(detector))
+    ax.set_xlabel("stream frame")
+    ax.set_ylabel("map frame")
+    ax.legend(fontsize=8, loc="best")
+    return ax
+
+
+def posterior(source, detector=None, ax=None):
+    """The belief over the map's frames now: `source` is a DetectionStream (its filter) or a
+    MapPositionFilter. The x axis is the map frame (with `detector`, its keyframes are marked).
+    Returns the Axes."""
+    filt = getattr(source, "filter", source)
+    belief = np.asarray(filt.posterior, dtype=float)  # uniform before the first frame
+    ax = _axes(ax)
+    ax.fill_between(np.arange(belief.size), belief, step="mid", alpha=0.4)
+    ax.plot(np.arange(belief.size), belief, drawstyle="steps-mid", lw=1)
+    best = int(np.argmax(belief))
+    ax.axvline(best, color="tab:orange", lw=1, label=f"best: frame {best}")
+    if detector is not None:
+        kf = detector.keyframes()
+        ax.plot(kf, np.zeros(len(kf)), "|", color="gray", label="keyframes")
+    ax.set_xlabel("map frame")
+    ax.set_ylabel("posterior probability")
     ax.legend(fontsize=8)
     return ax

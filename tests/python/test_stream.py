@@ -137,3 +137,28 @@ def test_cli_detect_stream_json_lines(street, cli, tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 1 and "000002.png" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not bad_out.exists()
+
+
+def test_plot_the_stream_and_its_posterior(street):
+    matplotlib = pytest.importorskip("matplotlib", reason="python3-matplotlib draws changedet.plot")
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import changedet.plot as cplot
+    data, det, seq = street
+    o = cd.StreamOptions()
+    o.detect_changes = False
+    s = cd.DetectionStream(det, o)
+    frames = [s.push(seq.load_image(i), float(i)) for i in range(10, 30)]
+    ax = cplot.stream(frames, det, truth=range(10, 30))
+    assert ax.get_xlabel() == "stream frame" and ax.get_ylim() == (-1, len(det))
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert {"posterior (top frames)", "best", "single frame top-1", "truth"} <= set(labels)
+    best = [l for l in ax.get_lines() if l.get_label() == "best"][0]
+    assert list(best.get_ydata()) == [f.best_frame for f in frames]
+    # the belief over the whole map now, from the stream or from its filter
+    ax2 = cplot.posterior(s, det)
+    line = ax2.get_lines()[0]
+    assert len(line.get_ydata()) == len(det) and abs(sum(line.get_ydata()) - 1) < 1e-6
+    assert ax2.get_legend().get_texts()[0].get_text() == f"best: frame {frames[-1].best_frame}"
+    assert list(cplot.posterior(s.filter).get_lines()[0].get_ydata()) == list(line.get_ydata())
+    plt.close("all")
