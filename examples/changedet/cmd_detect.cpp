@@ -17,7 +17,8 @@ namespace {
 // features, regions, scorer, references of a detection (detect --json and each stream line).
 void put_detection(Json& out, const DetectionResult& r) {
   Json feats = Json::array();
-  for (const auto& f : r.features) {
+  for (std::size_t i = 0; i < r.features.size(); ++i) {
+    const auto& f = r.features[i];
     Json j = Json::object();
     j["x"] = f.x;
     j["y"] = f.y;
@@ -26,6 +27,8 @@ void put_detection(Json& out, const DetectionResult& r) {
     j["reference_frame"] = f.reference_frame;
     j["hamming"] = f.hamming;
     j["anomalous_motion"] = f.anomalous_motion;
+    // The calibrated false-alarm rate (maps built by this version, default scorer).
+    if (!r.false_alarm.empty()) j["false_alarm"] = r.false_alarm[i];
     feats.push_back(j);
   }
   out["features"] = feats;
@@ -35,6 +38,7 @@ void put_detection(Json& out, const DetectionResult& r) {
     j["box"] = std::vector<double>{g.box.x0, g.box.y0, g.box.x1, g.box.y1};
     j["score"] = g.score;
     j["features"] = g.features;
+    if (g.false_alarm >= 0) j["false_alarm"] = g.false_alarm;
     regions.push_back(j);
   }
   out["regions"] = regions;

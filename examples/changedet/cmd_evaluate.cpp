@@ -154,6 +154,9 @@ int run(const Args& a) {
                   << row.regions30.best_f1 << std::setw(9) << row.ms << "\n";
       }
     }
+    for (const auto& c : rep.calibration)
+      std::cout << "false alarm <= " << c.alpha << ": static features " << c.static_rate << ", boxes found "
+                << c.box_recall << "\n";
     for (const auto& [r, v] : rep.iair_vs_r) std::cout << "R " << r << ": IAIR " << v << "\n";
     for (const auto& row : rep.iair_vs_bits)
       std::cout << "B " << row.bits << ": IAIR " << row.iair << " (without motion prior " << row.iair_without_motion_prior

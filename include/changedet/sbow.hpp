@@ -354,12 +354,43 @@ VerifiedDetection detect_verified(const cv::Mat& image, const ImageFeatures& que
                                   const MotionAnomalyTest* prior, const ScorerOptions& paper_options = {},
                                   const VerifiedScorerOptions& options = {});
 
+// ---- Calibration: what a score means ---------------------------------------------------
+
+/// The null distribution of a scorer's scores on one map: how its static features score. A
+/// map's keyframes scored against their neighbouring keyframes are (nearly) all static, so
+/// their scores give it for free. false_alarm(s) is the share of static features scoring at
+/// least s: a threshold with a known false-alarm rate, the same meaning on every query.
+class ScoreCalibration {
+ public:
+  static constexpr const char* kSection = "sbow.calibration";
+  /// From the scores of static features (finite, at least 100). Keeps quantiles: every
+  /// percentile, and in the upper tail every 0.1 % and 0.01 % where the sample holds 5 or more.
+  static ScoreCalibration FromScores(std::vector<float> scores);
+  /// IoError (naming `context`) on corrupt bytes.
+  static ScoreCalibration Read(const std::uint8_t* data, std::size_t size, const std::string& context);
+  std::vector<std::uint8_t> bytes() const;
+
+  /// Share of static features scoring >= score, in [0.5 / samples, 1]; linear between the
+  /// stored quantiles; above the highest, 0.5 / samples (less than one in the sample).
+  float false_alarm(float score) const;
+  std::size_t samples() const { return samples_; }
+  /// (level, score) pairs: level = share of the sample scoring below score; increasing.
+  const std::vector<std::pair<float, float>>& quantiles() const { return quantiles_; }
+
+ private:
+  std::vector<std::pair<float, float>> quantiles_;
+  std::size_t samples_ = 0;
+};
+
 // ---- Change regions --------------------------------------------------------------------
 
 /// A change region: scored features grouped by proximity.
 struct ChangeRegion {
   Box box;                   ///< query pixels, x1/y1 exclusive
   float score = 0;           ///< the region's change score (as FeatureScore::likelihood)
+  /// false_alarm of its best member's score on a calibrated map (ScoreCalibration); -1 when
+  /// the map has no calibration or the scorer is not the default.
+  float false_alarm = -1;
   int features = 0;          ///< member count
   std::vector<int> members;  ///< indices into the scored features
 };

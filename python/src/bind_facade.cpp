@@ -44,6 +44,10 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def_readwrite("regions", &ChangeDetectorOptions::regions)
       .def_readwrite("background", &ChangeDetectorOptions::background,
                      "a static camera's background model (BackgroundModelOptions)")
+      .def_readwrite("calibration_keyframes", &ChangeDetectorOptions::calibration_keyframes,
+                     "build_map calibrates the default scorer on this many keyframes (0: none)")
+      .def_readwrite("calibration_references", &ChangeDetectorOptions::calibration_references,
+                     "each against this many nearest other keyframes")
       .def_readwrite("learn_motion_prior", &ChangeDetectorOptions::learn_motion_prior)
       .def_readwrite("focal_guess", &ChangeDetectorOptions::focal_guess)
       .def_readwrite("unreadable_frames", &ChangeDetectorOptions::unreadable_frames,
@@ -64,6 +68,8 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def_readonly("intrinsics_guessed", &MapBuildStats::intrinsics_guessed)
       .def_readonly("background_model", &MapBuildStats::background_model,
                     "the map is one static viewpoint and holds its background model")
+      .def_readonly("calibration_samples", &MapBuildStats::calibration_samples,
+                    "keyframe scores that calibrate the default scorer (0: none)")
       .def_readonly("skipped_frames", &MapBuildStats::skipped_frames, "frames left out (UnreadableFrames.SKIP)")
       .def_property_readonly("ms", [](const MapBuildStats& s) { return ms_dict(s.ms); });
 
@@ -146,6 +152,15 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
                                for (std::size_t i = 0; i < r.regions.size(); ++i) v(i) = r.regions[i].score;
                                return a;
                              })
+      .def_property_readonly("false_alarm",
+                             [](const DetectionResult& r) {
+                               py::array_t<float> a(static_cast<py::ssize_t>(r.false_alarm.size()));
+                               auto v = a.mutable_unchecked<1>();
+                               for (std::size_t i = 0; i < r.false_alarm.size(); ++i) v(i) = r.false_alarm[i];
+                               return a;
+                             },
+                             "float32 (N,) per feature: the share of the map's static features scoring as high "
+                             "(a calibrated false-alarm rate); empty when the map has no calibration")
       .def_property_readonly("scorer", [](const DetectionResult& r) { return std::string(scorer_name(r.scorer)); })
       .def_property_readonly("image_size",
                              [](const DetectionResult& r) { return py::make_tuple(r.image_size.width, r.image_size.height); })
@@ -219,6 +234,13 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def_property_readonly(
           "image_size", [](const ChangeDetector& d) { return py::make_tuple(d.image_size().width, d.image_size().height); },
           "(width, height) of the map's images; (0, 0) without a map")
+      .def_property_readonly(
+          "calibration",
+          [](const ChangeDetector& d) {
+            return d.calibration() ? std::make_shared<sbow::ScoreCalibration>(*d.calibration())
+                                   : std::shared_ptr<sbow::ScoreCalibration>();
+          },
+          "the default scorer's ScoreCalibration on this map (None for maps built without one)")
       .def_property_readonly(
           "background_model",
           [](const ChangeDetector& d) {

@@ -411,11 +411,24 @@ CHANGEDET_PYTHON_BINDINGS(10, sbow) {
       .def_readonly("score", &ChangeRegion::score)
       .def_readonly("features", &ChangeRegion::features)
       .def_readonly("members", &ChangeRegion::members)
+      .def_readonly("false_alarm", &ChangeRegion::false_alarm,
+                    "share of the map's static features scoring as high as its best member (-1: uncalibrated)")
       .def("__repr__", [](const ChangeRegion& g) {
         std::ostringstream os;
         os << "ChangeRegion(box=[" << g.box.x0 << ", " << g.box.y0 << ", " << g.box.x1 << ", " << g.box.y1
            << "], score=" << g.score << ", features=" << g.features << ")";
         return os.str();
+      });
+  py::class_<ScoreCalibration, std::shared_ptr<ScoreCalibration>>(
+      m, "ScoreCalibration", "How a map's static features score: score -> false-alarm rate.")
+      .def_static("from_scores", &ScoreCalibration::FromScores, py::arg("scores"),
+                  "from the scores of static features (at least 100)")
+      .def("false_alarm", &ScoreCalibration::false_alarm, py::arg("score"),
+           "share of static features scoring at least `score`")
+      .def_property_readonly("samples", &ScoreCalibration::samples)
+      .def_property_readonly("quantiles", &ScoreCalibration::quantiles, "(level, score) pairs, increasing")
+      .def("__repr__", [](const ScoreCalibration& c) {
+        return "<ScoreCalibration of " + std::to_string(c.samples()) + " static scores>";
       });
   py::class_<RegionOptions>(m, "RegionOptions")
       .def(py::init<>())

@@ -45,8 +45,8 @@ const PairSet& pair_set() {
     bool fresh = false;
     if (std::filesystem::exists(s.map)) {
       try {
-        ChangeDetector::load(s.map);
-        fresh = true;
+        // A map of an older build (no calibration section) is made again.
+        fresh = ChangeDetector::load(s.map).calibration() != nullptr;
       } catch (const std::exception&) {
       }
     }
@@ -86,8 +86,19 @@ TEST_CASE("the verified scorer beats the paper's scorer and flow_difference on a
   }
   CHECK(v.auc > 0.85);
   CHECK(v.iair / v.iair_ideal < 2.5);
+  // The map's own calibration holds on the other traversal: at a false-alarm rate alpha about
+  // alpha of the static features alarm (measured 0.126 / 0.016 / 0.001 on pair640_s1), and the
+  // boxes are found far more often than that.
+  REQUIRE(det.calibration() != nullptr);
+  REQUIRE(rep.calibration.size() == 3);
+  for (const CalibrationRow& c : rep.calibration) {
+    INFO("alpha " << c.alpha << ": static " << c.static_rate << ", boxes " << c.box_recall);
+    CHECK(c.static_rate <= 3 * c.alpha + 0.002);
+    CHECK(c.box_recall >= 5 * c.static_rate);
+  }
+  CHECK(rep.calibration[1].box_recall >= 0.2);
   const Json j = rep.to_json();
-  for (const char* k : {"iair_ideal", "auc", "ap30", "ap50", "median_box_rank", "scorer", "scorers"})
+  for (const char* k : {"iair_ideal", "auc", "ap30", "ap50", "median_box_rank", "scorer", "scorers", "calibration"})
     REQUIRE(j.contains(k));
   for (const char* k : {"name", "iair", "median_box_rank", "auc", "ap30", "ap50", "ms"})
     REQUIRE(j.at("scorers").at(std::size_t{0}).contains(k));
@@ -111,7 +122,14 @@ TEST_CASE("detect returns change regions, and a query of another size gets resul
     float best = -1e30f;
     for (int i : g.members) best = std::max(best, r.features[i].likelihood);
     REQUIRE(best == Approx(g.score + ChangeDetector::kRegionPeakBonus));
+    // Its false-alarm rate is its best member's, from the raw score (before the bonus).
+    float fa = 1;
+    for (int i : g.members) fa = std::min(fa, r.false_alarm[i]);
+    REQUIRE(g.false_alarm == fa);
   }
+  // One false-alarm rate per feature, lower for higher raw scores (away from the region peaks).
+  REQUIRE(r.false_alarm.size() == r.features.size());
+  for (float fa : r.false_alarm) REQUIRE((fa > 0 && fa <= 1));
   // Probe points: more points than the query's own features.
   REQUIRE(r.features.size() > det.extract_query(query).size());
   // The paper's scorer keeps SPEC.md's points and gets regions too.

@@ -299,3 +299,40 @@ TEST_CASE("keyframe store refuses keypoints far outside their image", "[sbow][fu
   MapFileReader r(dir + "/edge.map");
   REQUIRE(KeyframeStore(r).load(0).size() == 20);
 }
+
+TEST_CASE("ScoreCalibration: quantiles of static scores give false-alarm rates", "[sbow][calibration]") {
+  std::vector<float> scores;
+  for (int k = 0; k < 10000; ++k) scores.push_back(static_cast<float>((k * 7919) % 10000) / 100.0f);  // 0 .. 99.99
+  const sbow::ScoreCalibration c = sbow::ScoreCalibration::FromScores(scores);
+  REQUIRE(c.samples() == 10000);
+  REQUIRE(c.false_alarm(-5) == 1.0f);
+  REQUIRE(c.false_alarm(50) == Approx(0.5).margin(0.002));
+  REQUIRE(c.false_alarm(99) == Approx(0.01).margin(0.001));
+  REQUIRE(c.false_alarm(99.9f) == Approx(0.001).margin(0.0003));
+  REQUIRE(c.false_alarm(1000) == Approx(0.5 / 10000));
+  REQUIRE(c.false_alarm(std::nanf("")) == 1.0f);
+  float last = 1.0f;
+  for (float s = -1; s < 101; s += 0.37f) {
+    const float fa = c.false_alarm(s);
+    REQUIRE(fa <= last);
+    REQUIRE(fa > 0);
+    last = fa;
+  }
+  // The tail's quantiles need 5 scores above them: 200 scores keep percentiles only.
+  const auto small = sbow::ScoreCalibration::FromScores(std::vector<float>(scores.begin(), scores.begin() + 200));
+  for (const auto& q : small.quantiles()) REQUIRE((q.first <= 0.99f || q.first == Approx(1 - 0.5 / 200)));
+  const auto b = c.bytes();
+  const auto back = sbow::ScoreCalibration::Read(b.data(), b.size(), "t");
+  REQUIRE(back.samples() == c.samples());
+  REQUIRE(back.quantiles() == c.quantiles());
+  REQUIRE(back.false_alarm(97.5f) == c.false_alarm(97.5f));
+  for (std::size_t cut : {std::size_t(0), std::size_t(5), b.size() - 3})
+    REQUIRE_THROWS_AS(sbow::ScoreCalibration::Read(b.data(), cut, "t"), IoError);
+  auto swapped = b;  // two quantiles' scores exchanged: not increasing
+  std::swap_ranges(swapped.begin() + 20 + 4, swapped.begin() + 20 + 8, swapped.begin() + 20 + 8 + 4);
+  REQUIRE_THROWS_WITH(sbow::ScoreCalibration::Read(swapped.data(), swapped.size(), "m.map"), Catch::Contains("increasing"));
+  REQUIRE_THROWS_WITH(sbow::ScoreCalibration::FromScores(std::vector<float>(99, 1.0f)), Catch::Contains("at least 100"));
+  std::vector<float> bad(200, 1.0f);
+  bad[3] = std::nanf("");
+  REQUIRE_THROWS_WITH(sbow::ScoreCalibration::FromScores(bad), Catch::Contains("not finite"));
+}

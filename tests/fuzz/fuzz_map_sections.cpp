@@ -13,6 +13,7 @@
 //   sbow.projection/index/kf KeyframeStore and every keyframe's load, RandomProjection
 //   egomotion.odometry       load_odometry
 //   image_difference.background  BackgroundModel::Read, evidence of a small image, change_blobs
+//   sbow.calibration         ScoreCalibration::Read, false_alarm monotone and in (0, 1]
 // Round trips are invariants: what a parser accepts, its writer must write back to the
 // same bytes (or, where the parser normalises, to bytes that parse to the same value).
 #include <cmath>
@@ -209,6 +210,24 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   }
   if (r.has_section("sbow.index")) fuzz::accepts([&] { fuzz_keyframes(r); });
   if (r.has_section("egomotion.odometry")) fuzz::accepts([&] { fuzz_odometry(r); });
+  if (r.has_section(sbow::ScoreCalibration::kSection)) {
+    const Bytes b = bytes_of(sbow::ScoreCalibration::kSection);
+    fuzz::accepts([&] {
+      const auto c = sbow::ScoreCalibration::Read(b.data(), b.size(), "calibration");
+      fuzz::expect(c.bytes() == b, "calibration: bytes() does not round-trip");
+      float last = 1.0f;
+      for (const auto& [level, score] : c.quantiles())
+        for (float s : {score - 1.0f, score, score + 0.5f}) {
+          const float fa = c.false_alarm(s);
+          fuzz::expect(fa > 0 && fa <= 1, "calibration: false_alarm outside (0, 1]");
+          (void)level;
+          if (s == score) {
+            fuzz::expect(fa <= last + 1e-6f, "calibration: false_alarm not decreasing");
+            last = fa;
+          }
+        }
+    });
+  }
   if (r.has_section(imgdiff::BackgroundModel::kSection)) {
     const Bytes b = bytes_of(imgdiff::BackgroundModel::kSection);
     fuzz::accepts([&] {

@@ -133,6 +133,12 @@ void map_seeds(const std::string& work, const Sequence& seq) {
     put("map_sections", "image_difference_background.sections",
           fuzz::make_section_list(Sections{{imgdiff::BackgroundModel::kSection, model->bytes()}}));
   }
+  {
+    std::vector<float> scores;
+    for (int k = 0; k < 2000; ++k) scores.push_back(static_cast<float>((k * 7919) % 1000) / 10.0f);
+    put("map_sections", "sbow_calibration_synthetic.sections",
+        fuzz::make_section_list(Sections{{sbow::ScoreCalibration::kSection, sbow::ScoreCalibration::FromScores(scores).bytes()}}));
+  }
   // The keyframe store: projection + index + the first keyframe only.
   Sections store;
   for (const auto& s : all)

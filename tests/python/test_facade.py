@@ -86,6 +86,16 @@ def test_regions_as_a_notebook_user_reads_them(loop, detector):
         assert 0 <= box[0] < box[2] <= img.shape[1] and 0 <= box[1] < box[3] <= img.shape[0]
         # every member of a region lies in its box
         assert all(g.box.x0 <= r.xy[i, 0] <= g.box.x1 and g.box.y0 <= r.xy[i, 1] <= g.box.y1 for i in g.members)
+    # a calibrated false-alarm rate per feature and region: thresholds that mean the same on
+    # every query ("regions that fewer than 1 % of the map's static features would reach")
+    assert r.false_alarm.dtype == np.float32 and r.false_alarm.shape == (len(r),)
+    assert np.all((r.false_alarm > 0) & (r.false_alarm <= 1))
+    for g in r.regions:
+        assert g.false_alarm == pytest.approx(min(r.false_alarm[i] for i in g.members))
+    confident = [g for g in r.regions if g.false_alarm <= 0.01]
+    assert len(confident) <= len(r.regions)
+    cal = detector.calibration
+    assert cal.samples >= 100 and cal.false_alarm(-1e9) == 1.0
     # the overlay draws the regions
     plain = cd.render_overlay(img, r.features)
     drawn = cd.render_overlay(img, r.features, regions=r.regions)

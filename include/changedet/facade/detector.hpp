@@ -60,6 +60,9 @@ struct MapBuildStats {
   bool intrinsics_guessed = false;
   /// The map is one static viewpoint and holds its background model (options.background).
   bool background_model = false;
+  /// Scores of the map's own keyframes against their neighbours that calibrate the default
+  /// scorer (0: no calibration, see ChangeDetectorOptions::calibration_keyframes).
+  std::size_t calibration_samples = 0;
   /// Frames left out because their image could not be read (UnreadableFrames::Skip); the
   /// map's frame i is then the i-th readable frame of the sequence.
   std::vector<SkippedFrame> skipped_frames;
@@ -87,6 +90,10 @@ struct DetectionResult {
   std::vector<sbow::ChangeRegion> regions;
   Scorer scorer = Scorer::Verified;           ///< which scorer made `features`
   cv::Size image_size;                        ///< the query's own size (positions are in it)
+  /// Per feature (as `features`): the share of the map's static features scoring at least as
+  /// high (sbow::ScoreCalibration): a false-alarm rate, the same meaning on every query.
+  /// Empty when the map has no calibration or the scorer is not the default.
+  std::vector<float> false_alarm;
 };
 
 /// Per map frame: what the map knows about it.
@@ -135,6 +142,7 @@ class ChangeDetector {
     frames_.clear();
     keyframe_features_.clear();
     background_.reset();
+    calibration_.reset();
     reader_.reset();
     // A build that throws (bad input, or a progress callback cancelling it) leaves no map.
     localizer_.reset();
@@ -198,6 +206,11 @@ class ChangeDetector {
       background_ = std::make_shared<const imgdiff::BackgroundModel>(std::move(*model));
     st.background_model = background_ != nullptr;
     st.ms["background"] = t.lap();
+    // 6. What the default scorer's scores mean on this map: its keyframes scored against their
+    // neighbouring keyframes, nearly all static (ScoreCalibration).
+    calibration_ = calibrate(sequence, progress);
+    st.calibration_samples = calibration_ ? calibration_->samples() : 0;
+    st.ms["calibration"] = t.lap();
     std::size_t kf_features = 0;
     for (const auto& [frame, f] : keyframe_features_) kf_features += f.size();
     CHANGEDET_RUNTIME(kf_features > 0, sequence.path() << ": no features in any of the " << keyframe_features_.size()
@@ -279,6 +292,8 @@ class ChangeDetector {
   cv::Size image_size() const { return image_size_; }
   /// The static camera's background model, when the map is one static viewpoint (else null).
   std::shared_ptr<const imgdiff::BackgroundModel> background_model() const { return background_; }
+  /// The default scorer's calibration on this map (null for maps built without one).
+  std::shared_ptr<const sbow::ScoreCalibration> calibration() const { return calibration_; }
 
   /// Top-R map frames (best first) for an image (gray or BGR uint8). Thread-safe.
   std::vector<QueryResult> localize(const cv::Mat& image, int top_r = 0, const DetectOptions& options = {}) const {
@@ -348,7 +363,9 @@ class ChangeDetector {
     } else {
       r.features = score_features(query, refs, r.scorer, options.use_motion_prior, &r.score_stats, &r.verified_stats);
     }
+    if (r.scorer == Scorer::Verified) r.false_alarm = false_alarms(r.features);
     r.regions = rank_regions(r.features, r.scorer, !refs.empty(), blobs ? &*blobs : nullptr);
+    set_region_false_alarms(r.regions, r.false_alarm);
     to_query_pixels(image.size(), r.features, r.regions);
     r.ms["score"] = t.lap();
     r.ms["total"] = r.ms["extract"] + r.ms["score"];
@@ -450,6 +467,24 @@ class ChangeDetector {
       regions = sbow::group_regions(standardized(scores), image_size_, o);
     }
     return regions;
+  }
+
+  /// The calibrated false-alarm rate of each score (before rank_regions adds its bonus to the
+  /// region peaks); empty without a calibration.
+  std::vector<float> false_alarms(const std::vector<sbow::FeatureScore>& scores) const {
+    std::vector<float> out;
+    if (!calibration_) return out;
+    out.reserve(scores.size());
+    for (const auto& f : scores) out.push_back(calibration_->false_alarm(f.likelihood));
+    return out;
+  }
+  /// Each region's false-alarm rate: its best member's (the lowest rate among them).
+  static void set_region_false_alarms(std::vector<sbow::ChangeRegion>& regions, const std::vector<float>& false_alarm) {
+    if (false_alarm.empty()) return;
+    for (auto& g : regions) {
+      g.false_alarm = 1.0f;
+      for (int i : g.members) g.false_alarm = std::min(g.false_alarm, false_alarm[static_cast<std::size_t>(i)]);
+    }
   }
 
   /// Scores standardized by their own median and 1.4826 * MAD (at least 1e-6).
@@ -612,6 +647,7 @@ class ChangeDetector {
     for (int f : keyframes()) kfs.push_back(keyframe_features(f));
     sbow::save_keyframes(w, projection_, kfs);
     if (background_) w.add_section(imgdiff::BackgroundModel::kSection, background_->bytes());
+    if (calibration_) w.add_section(sbow::ScoreCalibration::kSection, calibration_->bytes());
     w.write(path);
   }
 
@@ -703,6 +739,11 @@ class ChangeDetector {
                               << model->image_size().height << " images, the map's are " << d.image_size_.width << "x"
                               << d.image_size_.height);
       d.background_ = std::move(model);
+    }
+    if (reader->has_section(sbow::ScoreCalibration::kSection)) {
+      const auto cv = reader->view(sbow::ScoreCalibration::kSection);
+      d.calibration_ = std::make_shared<const sbow::ScoreCalibration>(sbow::ScoreCalibration::Read(
+          cv.data, cv.size, path + ": section '" + sbow::ScoreCalibration::kSection + "'"));
     }
     d.reader_ = std::move(reader);
     return d;
@@ -837,6 +878,43 @@ class ChangeDetector {
   std::shared_ptr<MapFileReader> reader_;
   std::shared_ptr<sbow::KeyframeStore> store_;
   std::shared_ptr<const imgdiff::BackgroundModel> background_;
+  std::shared_ptr<const sbow::ScoreCalibration> calibration_;
+
+  // Up to options_.calibration_keyframes keyframes, evenly spaced, each scored by the default
+  // scorer against its calibration_references nearest other keyframes (what a query near it
+  // would be compared with); on a static camera the points inside the background's blobs are
+  // left out (they are objects, not static scene). Null when that gives fewer than 100 scores.
+  std::shared_ptr<const sbow::ScoreCalibration> calibrate(const Sequence& sequence, const Progress& progress) const {
+    const std::vector<int> kfs = keyframes();
+    const std::size_t count = std::min<std::size_t>(kfs.size(), static_cast<std::size_t>(options_.calibration_keyframes));
+    if (count == 0 || kfs.size() < 2) return nullptr;
+    std::vector<float> scores;
+    for (std::size_t k = 0; k < count; ++k) {
+      report(progress, "calibration", k, count);
+      const std::size_t pos = k * kfs.size() / count;
+      std::vector<std::pair<int, int>> by_distance;  // (distance in keyframes, frame)
+      for (std::size_t j = 0; j < kfs.size(); ++j)
+        if (j != pos) by_distance.emplace_back(std::abs(static_cast<int>(j) - static_cast<int>(pos)), kfs[j]);
+      std::sort(by_distance.begin(), by_distance.end());
+      by_distance.resize(std::min<std::size_t>(by_distance.size(), static_cast<std::size_t>(options_.calibration_references)));
+      std::vector<sbow::ImageFeatures> loaded;
+      for (const auto& [dist, f] : by_distance) loaded.push_back(keyframe_features(f));
+      std::vector<const sbow::ImageFeatures*> refs;
+      for (const auto& l : loaded) refs.push_back(&l);
+      const cv::Mat image = sequence.load_image(static_cast<std::size_t>(kfs[pos]), cv::IMREAD_GRAYSCALE);
+      std::optional<std::vector<imgdiff::ChangeBlob>> blobs;
+      const sbow::VerifiedDetection vd = verified_detection(image, keyframe_features(kfs[pos]), refs, true, &blobs);
+      for (const auto& f : vd.scores) {
+        bool in_blob = false;
+        if (blobs)
+          for (const auto& b : *blobs) in_blob = in_blob || b.box.contains(f.x, f.y);
+        if (!in_blob) scores.push_back(f.likelihood);
+      }
+    }
+    report(progress, "calibration", count, count);
+    if (scores.size() < 100) return nullptr;
+    return std::make_shared<const sbow::ScoreCalibration>(sbow::ScoreCalibration::FromScores(std::move(scores)));
+  }
 };
 
 }  // namespace changedet

@@ -138,6 +138,23 @@ struct KeyframeStepRow {
   double references_per_task = 0;  ///< mean distinct references after the replacement
 };
 
+/// How the default scorer's calibrated false-alarm rate holds on a dataset: at a threshold
+/// alpha, the share of features outside every GT box (static) with false_alarm <= alpha
+/// (ideally about alpha) and the share of GT boxes holding such a feature.
+struct CalibrationRow {
+  double alpha = 0;
+  double static_rate = 0;
+  double box_recall = 0;
+  Json to_json() const {
+    Json o = Json::object();
+    const auto num = [](double v) { return std::isfinite(v) ? Json(v) : Json(); };
+    o["alpha"] = alpha;
+    o["static_rate"] = num(static_rate);
+    o["box_recall"] = num(box_recall);
+    return o;
+  }
+};
+
 struct EvaluationReport {
   int tasks = 0;
   int boxes = 0;
@@ -150,6 +167,9 @@ struct EvaluationReport {
   double probe_points_per_query = 0;  ///< points added to each query's features for `scorers` (mean)
   double iair_without_motion_prior = 0;  ///< the paper scorer without it
   std::vector<ScorerRow> scorers;        ///< the selected scorer first, then EvaluationOptions::scorers
+  /// The default scorer's false-alarm rates at alpha 0.1, 0.01, 0.001 (empty when the map has
+  /// no calibration).
+  std::vector<CalibrationRow> calibration;
   eval::PriorEffect prior_effect;
   eval::LocalizationStats localization;
   std::map<std::string, double> ms_per_query;  ///< mean per stage
@@ -178,6 +198,9 @@ struct EvaluationReport {
     Json sc = Json::array();
     for (const auto& row : scorers) sc.push_back(row.to_json());
     j["scorers"] = sc;
+    Json cal = Json::array();
+    for (const auto& row : calibration) cal.push_back(row.to_json());
+    j["calibration"] = cal;
     j["probe_points_per_query"] = probe_points_per_query;
     j["motion_prior_better_share"] = prior_effect.better_share;
     Json pe = Json::object();
@@ -341,6 +364,8 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
   std::vector<int> dropped(n, 0);
   std::vector<cv::Size> query_sizes(n);
   std::vector<std::size_t> probe_counts(n, 0);
+  // The default scorer's calibrated false-alarm rates, per task and point (query pixels).
+  std::vector<std::vector<eval::ScoredFeature>> false_alarms(n);
   const int top_r = detector.options().localization.top_r;
   int max_r = top_r;
   for (int r : options.sweep_r) {
@@ -476,6 +501,12 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
         sc = verified.scores;
         grouping = Scorer::Verified;
         extra_ms = verified_ms;
+        const std::vector<float> fa = detector.false_alarms(sc);
+        if (!fa.empty()) {
+          std::vector<sbow::FeatureScore> at = sc;
+          for (std::size_t i = 0; i < at.size(); ++i) at[i].likelihood = fa[i];
+          false_alarms[ti] = in_query_pixels(at);
+        }
       } else if (run.feature_scorer) {
         sc = detector.score_features(points, ref_features, *run.feature_scorer);
         grouping = *run.feature_scorer;
@@ -556,6 +587,29 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
       row.regions30.ap = row.regions50.ap = row.regions30.best_f1 = row.regions30.best_f1_threshold = NAN;
     }
     rep.scorers.push_back(row);
+  }
+  if (std::any_of(false_alarms.begin(), false_alarms.end(), [](const auto& v) { return !v.empty(); })) {
+    for (double alpha : {0.1, 0.01, 0.001}) {
+      CalibrationRow row;
+      row.alpha = alpha;
+      std::size_t statics = 0, alarms = 0, found = 0, total = 0;
+      for (std::size_t t = 0; t < n; ++t) {
+        for (const auto& f : false_alarms[t]) {
+          const bool inside = std::any_of(boxes[t].begin(), boxes[t].end(), [&](const Box& b) { return b.contains(f.x, f.y); });
+          if (inside) continue;
+          ++statics;
+          alarms += f.likelihood <= alpha;
+        }
+        for (const Box& b : boxes[t]) {
+          ++total;
+          found += std::any_of(false_alarms[t].begin(), false_alarms[t].end(),
+                               [&](const auto& f) { return f.likelihood <= alpha && b.contains(f.x, f.y); });
+        }
+      }
+      row.static_rate = statics ? double(alarms) / statics : NAN;
+      row.box_recall = total ? double(found) / total : NAN;
+      rep.calibration.push_back(row);
+    }
   }
   {
     const ScorerRow& selected = rep.scorers.front();

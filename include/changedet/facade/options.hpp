@@ -76,6 +76,10 @@ struct ChangeDetectorOptions {
   /// static viewpoint, kept in the map, and then part of the default scorer's evidence and
   /// the source of its change regions (docs/scoring.md, "Static cameras").
   imgdiff::BackgroundModelOptions background;
+  /// build_map calibrates the default scorer on this many of its keyframes (0: no
+  /// calibration), each against its calibration_references nearest other keyframes.
+  int calibration_keyframes = 24;
+  int calibration_references = 3;
   bool learn_motion_prior = true;      ///< false: build without a prior (ablation)
   /// Used when the sequence has no calib.txt: fx = fy = focal_guess * image width.
   double focal_guess = 0.8;
@@ -94,6 +98,10 @@ struct ChangeDetectorOptions {
     verified.check();
     regions.check();
     background.check();
+    CHANGEDET_CHECK(calibration_keyframes >= 0 && calibration_keyframes <= 100000,
+                    "calibration_keyframes must be in [0, 100000], got " << calibration_keyframes);
+    CHANGEDET_CHECK(calibration_references >= 1 && calibration_references <= 100,
+                    "calibration_references must be in [1, 100], got " << calibration_references);
     CHANGEDET_CHECK(bits >= 16 && bits <= 256, "bits (B) must be in [16, 256], got " << bits);
     CHANGEDET_CHECK(focal_guess > 0 && std::isfinite(focal_guess), "focal_guess must be > 0, got " << focal_guess);
   }
@@ -133,7 +141,7 @@ struct ChangeDetectorOptions {
 /// verified_<field> (ratio, max_match_bits, min_inliers, epipolar, flow_neighbours,
 /// search_radius, max_search_radius, scale_tolerance, support_radius, support_neighbours,
 /// support_weight), region_<field> (min_score, link, box_margin) and the static camera's
-/// background_<field> (enabled, frames, max_typical_difference, max_side, noise_floor, sigma,
+/// calibration_keyframes, calibration_references, background_<field> (enabled, frames, max_typical_difference, max_side, noise_floor, sigma,
 /// blob_threshold, blob_min_area, weight, shadow_min_ratio, shadow_max_ratio,
 /// shadow_correlation, shadow_weight). Throws
 /// std::invalid_argument naming the key or value.
@@ -212,6 +220,8 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
   else if (key == "region_min_score") o.regions.min_score = static_cast<float>(number());
   else if (key == "region_link") o.regions.link = number();
   else if (key == "region_box_margin") o.regions.box_margin = number();
+  else if (key == "calibration_keyframes") o.calibration_keyframes = integer();
+  else if (key == "calibration_references") o.calibration_references = integer();
   else if (key == "background_enabled") o.background.enabled = flag();
   else if (key == "background_frames") o.background.frames = integer();
   else if (key == "background_max_typical_difference") o.background.max_typical_difference = number();
