@@ -93,7 +93,11 @@ def test_regions_as_a_notebook_user_reads_them(loop, detector):
     for g in r.regions:
         assert g.false_alarm == pytest.approx(min(r.false_alarm[i] for i in g.members))
     confident = [g for g in r.regions if g.false_alarm <= 0.01]
-    assert len(confident) <= len(r.regions)
+    # away from the region peaks (which carry the region's bonus), a higher score is rarer
+    peaks = {max(g.members, key=lambda i: r.likelihood[i]) for g in r.regions}
+    rest = sorted((i for i in range(len(r)) if i not in peaks), key=lambda i: r.likelihood[i])
+    assert all(r.false_alarm[a] >= r.false_alarm[b] for a, b in zip(rest, rest[1:]))
+    assert all(g.false_alarm <= 0.01 for g in confident)
     cal = detector.calibration
     assert cal.samples >= 100 and cal.false_alarm(-1e9) == 1.0
     # the overlay draws the regions
