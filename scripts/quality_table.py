@@ -49,6 +49,17 @@ def main(folder):
                             f"({best_auc['name']})")
     print()
     print("\n".join(verdicts))
+    calibrated = [(name, ev) for name, ev in rows if ev.get("calibration")]
+    if calibrated:
+        # The default scorer's calibrated false-alarm rate (the map's own null distribution) on the
+        # queries: the share of static features (outside every box) and of boxes at each alpha.
+        alphas = [c["alpha"] for c in calibrated[0][1]["calibration"]]
+        print()
+        print("| set | " + " | ".join(f"static at {a:g} | boxes at {a:g}" for a in alphas) + " |")
+        print("|---|" + "---|---|" * len(alphas))
+        for name, ev in calibrated:
+            cells = " | ".join(f"{fmt(c['static_rate'], 4)} | {fmt(c['box_recall'])}" for c in ev["calibration"])
+            print(f"| {name} | {cells} |")
     return 0
 
 

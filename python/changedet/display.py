@@ -16,7 +16,7 @@ import zlib
 import numpy as np
 
 #: Columns of DetectionResult.to_dataframe(), in order.
-DETECTION_COLUMNS = ("x", "y", "scale", "likelihood", "reference_frame")
+DETECTION_COLUMNS = ("x", "y", "scale", "likelihood", "reference_frame", "false_alarm")
 
 REGION_COLOUR = (255, 0, 255)  # RGB: magenta, numbered boxes around the change regions
 
@@ -66,14 +66,17 @@ def box_coords(box):
 
 
 def result_regions(result):
-    """The result's change regions (DetectionResult.regions: ChangeRegion with .box, .score and
-    .features, the member count) as dicts {box, score, features}, best first; [] when the
+    """The result's change regions (DetectionResult.regions: ChangeRegion with .box, .score,
+    .features, the member count, and .false_alarm) as dicts {box, score, features, false_alarm
+    (NaN when uncalibrated)}, best first; [] when the
     result has none. Objects with the same attributes (features a count or a list) work too."""
     out = []
     for reg in getattr(result, "regions", None) or []:
         features = getattr(reg, "features", [])
+        fa = float(getattr(reg, "false_alarm", -1))
         out.append({"box": box_coords(reg.box), "score": float(getattr(reg, "score", float("nan"))),
-                    "features": len(features) if hasattr(features, "__len__") else int(features)})
+                    "features": len(features) if hasattr(features, "__len__") else int(features),
+                    "false_alarm": fa if fa >= 0 else float("nan")})
     return out
 
 
@@ -151,21 +154,26 @@ def detection_png(r):
 
 
 def detection_dataframe(r):
-    """One row per query feature: x, y (query pixels), scale, likelihood of change, and the
-    map frame that explained it best (reference_frame, -1 when none)."""
+    """One row per query feature: x, y (query pixels), scale, likelihood of change, the map
+    frame that explained it best (reference_frame, -1 when none) and the calibrated
+    false-alarm rate (NaN on a map without calibration)."""
     pd = require_pandas("DetectionResult.to_dataframe()")
     xy = r.xy
+    fa = np.asarray(getattr(r, "false_alarm", []), dtype=np.float32)
+    if fa.shape != (len(xy),):
+        fa = np.full(len(xy), np.nan, dtype=np.float32)
     return pd.DataFrame({"x": xy[:, 0], "y": xy[:, 1], "scale": r.scale, "likelihood": r.likelihood,
-                         "reference_frame": r.reference_frame}, columns=list(DETECTION_COLUMNS))
+                         "reference_frame": r.reference_frame, "false_alarm": fa}, columns=list(DETECTION_COLUMNS))
 
 
 def regions_dataframe(r):
     """One row per change region, best first: x0, y0, x1, y1 (query pixels, x1/y1 exclusive),
-    score, features (member count); an empty frame when the result has no regions."""
+    score, features (member count), false_alarm (its best member's calibrated rate; NaN on a map
+    without calibration); an empty frame when the result has no regions."""
     pd = require_pandas("DetectionResult.regions_dataframe()")
-    rows = [dict(zip(("x0", "y0", "x1", "y1"), g["box"]), score=g["score"], features=g["features"])
-            for g in result_regions(r)]
-    return pd.DataFrame(rows, columns=["x0", "y0", "x1", "y1", "score", "features"])
+    rows = [dict(zip(("x0", "y0", "x1", "y1"), g["box"]), score=g["score"], features=g["features"],
+                 false_alarm=g["false_alarm"]) for g in result_regions(r)]
+    return pd.DataFrame(rows, columns=["x0", "y0", "x1", "y1", "score", "features", "false_alarm"])
 
 
 # ---- ChangeDetector --------------------------------------------------------------------------

@@ -100,12 +100,12 @@ def test_detection_dataframe_columns(detection):
     pd = pytest.importorskip("pandas")
     _, r = detection
     df = r.to_dataframe()
-    assert list(df.columns) == ["x", "y", "scale", "likelihood", "reference_frame"]
+    assert list(df.columns) == ["x", "y", "scale", "likelihood", "reference_frame", "false_alarm"]
     assert len(df) == len(r)
     assert np.allclose(df["likelihood"], r.likelihood) and np.array_equal(df["reference_frame"], r.reference_frame)
     assert isinstance(df, pd.DataFrame)
     regions = r.regions_dataframe()
-    assert list(regions.columns) == ["x0", "y0", "x1", "y1", "score", "features"]
+    assert list(regions.columns) == ["x0", "y0", "x1", "y1", "score", "features", "false_alarm"]
     assert len(regions) == len(r.regions) > 0
     assert np.allclose(regions[["x0", "y0", "x1", "y1"]].to_numpy(), r.boxes)
     assert np.allclose(regions["score"], r.region_scores)
