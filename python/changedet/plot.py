@@ -160,6 +160,11 @@ def fig_g(report):
     return fig
 
 
+def _mark_keyframes(ax, detector):
+    kf = detector.keyframes()
+    ax.plot(kf, np.zeros(len(kf)), "|", color="gray", label="keyframes")
+
+
 def localization(result, detector=None, ax=None):
     """NBNN distance of the retrieved map frames against their frame index (the query's
     top-R along the map, best in orange). With `detector`, its keyframes are marked on the
@@ -172,8 +177,7 @@ def localization(result, detector=None, ax=None):
         ax.scatter([frames[0]], [dist[0]], s=60, color="tab:orange", label=f"best: frame {frames[0]}")
     if detector is not None:
         ax.set_xlim(-1, len(detector))
-        kf = detector.keyframes()
-        ax.plot(kf, np.zeros(len(kf)), "|", color="gray", label="keyframes")
+        _mark_keyframes(ax, detector)
     ax.set_xlabel("map frame")
     ax.set_ylabel("NBNN distance (smaller: closer)")
     ax.legend(fontsize=8)
@@ -230,8 +234,7 @@ def posterior(source, detector=None, ax=None):
     best = int(np.argmax(belief))
     ax.axvline(best, color="tab:orange", lw=1, label=f"best: frame {best}")
     if detector is not None:
-        kf = detector.keyframes()
-        ax.plot(kf, np.zeros(len(kf)), "|", color="gray", label="keyframes")
+        _mark_keyframes(ax, detector)
     ax.set_xlabel("map frame")
     ax.set_ylabel("posterior probability")
     ax.legend(fontsize=8)

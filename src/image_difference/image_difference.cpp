@@ -63,6 +63,56 @@ cv::Mat flow_difference(const cv::Mat& query, const std::vector<cv::Mat>& refere
   return best;
 }
 
+namespace {
+constexpr std::uint32_t kBackgroundLayout = 1;
+// The spread is stored as twice the median absolute deviation in one byte (MAD of grey
+// levels is a multiple of 0.5); spread = 1.4826 * MAD.
+constexpr double kMadToSigma = 1.4826;
+
+// Per-pixel median (lower) and twice the median absolute deviation of n grey frames.
+void median_and_mad(const std::vector<cv::Mat>& grey, cv::Mat& median, cv::Mat& mad2) {
+  const std::size_t n = grey.size();
+  median.create(grey[0].size(), CV_8U);
+  mad2.create(grey[0].size(), CV_8U);
+  cv::parallel_for_(cv::Range(0, median.rows), [&](const cv::Range& rg) {
+    std::vector<int> hist(256);
+    std::vector<const std::uint8_t*> rows(n);
+    for (int y = rg.start; y < rg.end; ++y) {
+      for (std::size_t k = 0; k < n; ++k) rows[k] = grey[k].ptr<std::uint8_t>(y);
+      std::uint8_t* m = median.ptr<std::uint8_t>(y);
+      std::uint8_t* d = mad2.ptr<std::uint8_t>(y);
+      for (int x = 0; x < median.cols; ++x) {
+        std::fill(hist.begin(), hist.end(), 0);
+        for (std::size_t k = 0; k < n; ++k) ++hist[rows[k][x]];
+        std::size_t seen = 0;
+        int v = 0;
+        while ((seen += hist[v]) * 2 < n) ++v;
+        m[x] = static_cast<std::uint8_t>(v);
+        // The median of |value - v|: grow the deviation until half the frames are within it.
+        seen = hist[v];
+        int dev = 0;
+        while (seen * 2 < n) {
+          ++dev;
+          if (v - dev >= 0) seen += hist[v - dev];
+          if (v + dev <= 255) seen += hist[v + dev];
+        }
+        d[x] = static_cast<std::uint8_t>(std::min(255, 2 * dev));
+      }
+    }
+  });
+}
+
+cv::Mat resized_to_side(const cv::Mat& m, int max_side, int interpolation) {
+  const int side = std::max(m.cols, m.rows);
+  if (side <= max_side) return m;
+  const double f = double(max_side) / side;
+  cv::Mat out;
+  cv::resize(m, out, cv::Size(std::max(1, int(std::lround(m.cols * f))), std::max(1, int(std::lround(m.rows * f)))), 0, 0,
+             interpolation);
+  return out;
+}
+}  // namespace
+
 cv::Mat median_background(const std::vector<cv::Mat>& frames) {
   CHANGEDET_CHECK(!frames.empty(), "median_background: no frames");
   std::vector<cv::Mat> grey;
@@ -72,26 +122,9 @@ cv::Mat median_background(const std::vector<cv::Mat>& frames) {
                     "median_background: frames of " << grey.front().cols << "x" << grey.front().rows << " and "
                                                     << grey.back().cols << "x" << grey.back().rows);
   }
-  cv::Mat out(grey[0].size(), CV_8U);
-  const std::size_t n = grey.size();
-  cv::parallel_for_(cv::Range(0, out.rows), [&](const cv::Range& rg) {
-    std::vector<int> hist(256);
-    for (int y = rg.start; y < rg.end; ++y) {
-      std::vector<const std::uint8_t*> rows(n);
-      for (std::size_t k = 0; k < n; ++k) rows[k] = grey[k].ptr<std::uint8_t>(y);
-      std::uint8_t* o = out.ptr<std::uint8_t>(y);
-      for (int x = 0; x < out.cols; ++x) {
-        std::fill(hist.begin(), hist.end(), 0);
-        for (std::size_t k = 0; k < n; ++k) ++hist[rows[k][x]];
-        // The lower median: the smallest v with at least half the frames <= v.
-        std::size_t seen = 0;
-        int v = 0;
-        while ((seen += hist[v]) * 2 < n) ++v;
-        o[x] = static_cast<std::uint8_t>(v);
-      }
-    }
-  });
-  return out;
+  cv::Mat median, mad2;
+  median_and_mad(grey, median, mad2);
+  return median;
 }
 
 cv::Mat background_difference(const cv::Mat& query, const cv::Mat& background, const DifferenceOptions& options) {
@@ -144,55 +177,6 @@ void BackgroundModelOptions::check() const {
                   "BackgroundModelOptions.shadow_weight must be in [0, 1], got " << shadow_weight);
 }
 
-namespace {
-constexpr std::uint32_t kBackgroundLayout = 1;
-// The spread is stored as twice the median absolute deviation in one byte (MAD of grey
-// levels is a multiple of 0.5); spread = 1.4826 * MAD.
-constexpr double kMadToSigma = 1.4826;
-
-// Per-pixel median (lower) and twice the median absolute deviation of n grey frames.
-void median_and_mad(const std::vector<cv::Mat>& grey, cv::Mat& median, cv::Mat& mad2) {
-  const std::size_t n = grey.size();
-  median.create(grey[0].size(), CV_8U);
-  mad2.create(grey[0].size(), CV_8U);
-  cv::parallel_for_(cv::Range(0, median.rows), [&](const cv::Range& rg) {
-    std::vector<int> hist(256);
-    std::vector<const std::uint8_t*> rows(n);
-    for (int y = rg.start; y < rg.end; ++y) {
-      for (std::size_t k = 0; k < n; ++k) rows[k] = grey[k].ptr<std::uint8_t>(y);
-      std::uint8_t* m = median.ptr<std::uint8_t>(y);
-      std::uint8_t* d = mad2.ptr<std::uint8_t>(y);
-      for (int x = 0; x < median.cols; ++x) {
-        std::fill(hist.begin(), hist.end(), 0);
-        for (std::size_t k = 0; k < n; ++k) ++hist[rows[k][x]];
-        std::size_t seen = 0;
-        int v = 0;
-        while ((seen += hist[v]) * 2 < n) ++v;
-        m[x] = static_cast<std::uint8_t>(v);
-        // The median of |value - v|: grow the deviation until half the frames are within it.
-        seen = hist[v];
-        int dev = 0;
-        while (seen * 2 < n) {
-          ++dev;
-          if (v - dev >= 0) seen += hist[v - dev];
-          if (v + dev <= 255) seen += hist[v + dev];
-        }
-        d[x] = static_cast<std::uint8_t>(std::min(255, 2 * dev));
-      }
-    }
-  });
-}
-
-cv::Mat resized_to_side(const cv::Mat& m, int max_side, int interpolation) {
-  const int side = std::max(m.cols, m.rows);
-  if (side <= max_side) return m;
-  const double f = double(max_side) / side;
-  cv::Mat out;
-  cv::resize(m, out, cv::Size(std::max(1, int(std::lround(m.cols * f))), std::max(1, int(std::lround(m.rows * f)))), 0, 0,
-             interpolation);
-  return out;
-}
-}  // namespace
 
 std::optional<BackgroundModel> BackgroundModel::Create(const std::vector<cv::Mat>& frames,
                                                        const BackgroundModelOptions& options, double* difference) {
@@ -235,10 +219,7 @@ std::vector<std::uint8_t> BackgroundModel::bytes() const {
 
 BackgroundModel BackgroundModel::Read(const std::uint8_t* data, std::size_t size, const std::string& context) {
   ByteReader r(data, size, context);
-  const std::uint32_t layout = r.get_u32();
-  CHANGEDET_IO_CHECK(layout == kBackgroundLayout, context << ": background model layout " << layout
-                                                          << (layout > kBackgroundLayout ? " (a newer changedet wrote it)" : "")
-                                                          << "; this build reads layout " << kBackgroundLayout);
+  r.get_layout(kBackgroundLayout, "background model");
   BackgroundModel m;
   const int w = r.get_i32(), h = r.get_i32();
   m.frames_ = r.get_i32();

@@ -67,10 +67,7 @@ std::vector<std::uint8_t> ScoreCalibration::bytes() const {
 
 ScoreCalibration ScoreCalibration::Read(const std::uint8_t* data, std::size_t size, const std::string& context) {
   ByteReader r(data, size, context);
-  const std::uint32_t layout = r.get_u32();
-  CHANGEDET_IO_CHECK(layout == kCalibrationLayout, context << ": calibration layout " << layout
-                                                           << (layout > kCalibrationLayout ? " (a newer changedet wrote it)" : "")
-                                                           << "; this build reads layout " << kCalibrationLayout);
+  r.get_layout(kCalibrationLayout, "calibration");
   ScoreCalibration c;
   c.samples_ = r.get_u64();
   CHANGEDET_IO_CHECK(c.samples_ >= kMinSamples && c.samples_ <= (std::uint64_t(1) << 40),

@@ -90,6 +90,15 @@ class ByteReader {
   std::int32_t get_i32() { return get<std::int32_t>(); }
   float get_f32() { return get<float>(); }
   double get_f64() { return get<double>(); }
+  /// A section's u32 layout number, which must be `supported` (this build's); otherwise an
+  /// IoError naming `what` and saying whether a newer changedet wrote it.
+  std::uint32_t get_layout(std::uint32_t supported, const char* what) {
+    const std::uint32_t layout = get_u32();
+    CHANGEDET_IO_CHECK(layout == supported, context_ << ": " << what << " layout " << layout
+                                                     << (layout > supported ? " (a newer changedet wrote it)" : "")
+                                                     << "; this build reads layout " << supported);
+    return layout;
+  }
   /// A count of elements of `elem_size` bytes each, bounded by the bytes left.
   std::size_t get_count(std::size_t elem_size, const char* what) {
     const std::uint64_t n = get_u64();
