@@ -8,6 +8,7 @@ packages=(
   libopencv-dev libeigen3-dev libflann-dev
   catch2 pybind11-dev python3-dev python3-numpy python3-pytest python3-matplotlib
   python3-pandas python3-tqdm python3-nbclient python3-nbformat python3-ipykernel
+  python3-dask python3-distributed
   opencv-doc libonnx-testdata python3-opencv
   librosbag-storage-dev libroscpp-core-dev
   python3-rosbag python3-sensor-msgs python3-nav-msgs python3-geometry-msgs
