@@ -3,6 +3,10 @@ file(GLOB cli_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/changedet/*.
 add_executable(changedet_cli ${cli_sources})
 target_link_libraries(changedet_cli PRIVATE changedet)
 target_include_directories(changedet_cli PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/changedet)
+# The interpreter `--scheduler` hands the work to (scheduler.cpp; CHANGEDET_PYTHON overrides it).
+if(PYTHON_EXECUTABLE)
+  target_compile_definitions(changedet_cli PRIVATE CHANGEDET_PYTHON_EXECUTABLE="${PYTHON_EXECUTABLE}")
+endif()
 set_target_properties(changedet_cli PROPERTIES
   OUTPUT_NAME changedet
   RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}

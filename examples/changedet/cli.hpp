@@ -68,6 +68,11 @@ std::string help_text(const Command& cmd);
 bool is_output_option(const OptionSpec& o);
 void check_outputs(const Command& cmd, const Args& a);
 
+/// `evaluate` and `map build` with --scheduler ADDRESS: the work goes to a Dask scheduler through
+/// `python3 -m changedet.distributed` (docs/scale.md); hand_to_scheduler returns only on failure.
+bool hands_to_scheduler(const std::string& command, const std::vector<std::string>& args);
+int hand_to_scheduler(const std::string& command, const std::vector<std::string>& args);
+
 /// Where the real test data lives for the benchmarks: $CHANGEDET_SHARED_DATA_DIR, else
 /// <tree>/../shared/data seen from the program (<tree>/build*/changedet).
 std::string shared_data_dir();

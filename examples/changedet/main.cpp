@@ -203,9 +203,12 @@ int main(int argc, char** argv) {
     return 2;
   }
   std::vector<std::string> rest(args.begin() + static_cast<long>(used), args.end());
+  if (hands_to_scheduler(cmd->name, rest)) return hand_to_scheduler(cmd->name, rest);
   for (const auto& a : rest) {
     if (a == "--help" || a == "-h") {
       std::cout << help_text(*cmd);
+      if (cmd->name == "evaluate" || cmd->name == "map build")
+        std::cout << "  --scheduler ADDRESS      run on a Dask scheduler (python3 -m changedet.distributed; docs/scale.md)\n";
       return 0;
     }
   }

@@ -182,6 +182,7 @@ class _ShardCache:
             if sha256 in self.detectors:
                 self.detectors.move_to_end(sha256)
                 self.hits += 1
+                self._trim(budget)
                 return self.detectors[sha256][0]
             actual = file_sha256(path)
             if actual != sha256:
@@ -189,13 +190,17 @@ class _ShardCache:
                                    f"{sha256[:16]}: the map changed since the catalogue was written; rebuild "
                                    f"it with build_maps")
             detector = _c.ChangeDetector.load(path, vocabulary=vocabulary)
-            size = os.path.getsize(path)
-            while self.detectors and self.bytes() + size > budget:
-                self.detectors.popitem(last=False)
-                self.evictions += 1
-            self.detectors[sha256] = (detector, size)
+            self.detectors[sha256] = (detector, os.path.getsize(path))
             self.loads += 1
+            self._trim(budget)
             return detector
+
+    def _trim(self, budget):
+        """Closes the least recently used shards until the rest fit the budget; the newest
+        stays open even when it alone is larger."""
+        while len(self.detectors) > 1 and self.bytes() > budget:
+            self.detectors.popitem(last=False)
+            self.evictions += 1
 
     def bytes(self):
         return sum(size for _, size in self.detectors.values())
@@ -756,7 +761,7 @@ def _connect(address):
         raise RuntimeError("the Python package 'distributed' is not installed (Debian: apt-get install "
                            "python3-distributed python3-dask)") from None
     try:
-        return Client(address, timeout="20s")
+        return Client(address, timeout="10s")
     except (OSError, TimeoutError) as e:
         raise RuntimeError(f"--scheduler {address}: cannot reach the Dask scheduler: {e}") from None
 

@@ -244,3 +244,102 @@ def test_bad_input_is_a_clear_error(routes, built, cluster, tmp_path):
         cdd.read_image(tmp_path / "missing.png")
     with pytest.raises(ValueError, match="unknown keys"):
         mapset.detect(np.zeros((240, 320, 3), np.uint8), {"exclude": 3})
+
+
+def test_long_routes_become_overlapping_segments(routes, built, cluster, tmp_path):
+    storage, mapset, _ = built
+    _, client = cluster
+    assert cdd.segment_ranges(36, 24, 8) == [(0, 24), (12, 24)]  # the last one ends at the last frame
+    assert cdd.segment_ranges(100, 40, 10) == [(0, 40), (30, 40), (60, 40)]
+    assert cdd.segment_ranges(20, 24, 8) == [(0, 20)] and cdd.segment_ranges(20, 0, 8) == [(0, 20)]
+    options = cdd.BuildOptions(storage=str(tmp_path / "maps"), detector=small_options(),
+                               vocabulary=str(storage / "vocabulary.vocab"), segment_frames=24, segment_overlap=8)
+    segmented = cdd.build_maps(client, routes[:1], options)
+    assert [(s["name"], s["route"], s["first_frame"], s["frames"]) for s in segmented.shards] == \
+        [("route0.000", "route0", 0, 24), ("route0.001", "route0", 12, 24)]
+    whole = mapset.shard("route0")["bbox"]
+    for s in segmented.shards:  # a segment's poses lie within its route's box
+        assert all(whole[i] - 1e-9 <= s["bbox"][i] and s["bbox"][i + 3] <= whole[i + 3] + 1e-9 for i in range(3))
+    # A segment's map is the serial build of its sequence folder (links to the route's frames).
+    det = cd.ChangeDetector(small_options())
+    det.set_vocabulary(cd.Vocabulary.open_file(str(tmp_path / "maps" / "vocabulary.vocab")))
+    det.build_map(cd.Sequence.open(segmented.shards[1]["sequence"]))
+    det.save(tmp_path / "maps" / "serial.map")
+    assert map_content(tmp_path / "maps" / "serial.map") == map_content(tmp_path / "maps" / "route0.001.map")
+
+
+def test_shards_near_a_position_and_cache_budget(built):
+    storage, mapset, _ = built
+    box = mapset.shard("route2")["bbox"]
+    centre = [(box[i] + box[i + 3]) / 2 for i in range(3)]
+    assert "route2" in mapset.shards_near(centre, 1.0)
+    assert mapset.shards_near([1e9, 1e9, 1e9], 10.0) == []
+    # A budget of one map's bytes keeps one shard open: the next one evicts it.
+    small = cdd.MapSet.read(storage / "mapset.json", cache_bytes=max(s["bytes"] for s in mapset.shards))
+    before = cdd.cache_info()["evictions"]
+    small.detector("route0")
+    small.detector("route1")
+    info = cdd.cache_info()
+    assert info["shards"] == 1 and info["evictions"] >= before + 1
+
+
+def test_options_travel_as_plain_dicts():
+    opt = small_options()
+    opt.unreadable_frames = cd.UnreadableFrames.SKIP
+    opt.scorer_kind = "paper"
+    state = cdd.options_state(opt)
+    back = cdd.apply_options_state(cd.ChangeDetectorOptions(), json.loads(json.dumps(state)))
+    assert cdd.options_state(back) == state and back.to_dict() == opt.to_dict()
+    assert back.motion_prior.database_size == 500 and back.unreadable_frames == cd.UnreadableFrames.SKIP
+
+
+def run_cli(*args, env=None):
+    import subprocess
+    return subprocess.run([str(a) for a in args], capture_output=True, text=True, timeout=300,
+                          env=dict(os.environ, **(env or {})))
+
+
+def test_cli_hands_map_build_and_evaluate_to_the_scheduler(cli, routes, built, cluster, tmp_path):
+    storage, mapset, _ = built
+    local, _ = cluster
+    address = local.scheduler_address
+    config = tmp_path / "small.yaml"
+    config.write_text("%YAML:1.0\n---\nN: 500\nrounds: 2\nwords: 50\nvocab: 64\n")  # small_options()
+    two = ",".join(str(r) for r in routes[:2])
+    out = tmp_path / "maps"
+    r = run_cli(cli, "map", "build", "--scheduler", address, "--sequence", two, "--out", out,
+                "--vocabulary", storage / "vocabulary.vocab", "--config", config)
+    assert r.returncode == 0, r.stderr
+    assert "mapset.json: 2 shards" in r.stdout
+    for name in ("route0", "route1"):
+        assert map_content(out / f"{name}.map") == map_content(storage / f"{name}.map")
+    maps = f"{out / 'route0.map'},{out / 'route1.map'}"
+    r = run_cli(cli, "evaluate", "--scheduler", address, "--dataset", two, "--map", maps, "--max-tasks", "2",
+                "--json-lines", "-")
+    assert r.returncode == 0, r.stderr
+    lines = [json.loads(line) for line in r.stdout.splitlines()]
+    o = cd.EvaluationOptions()
+    o.max_tasks = 2
+    for route, line in zip(routes[:2], lines):
+        serial = cd.evaluate(cd.ChangeDetector.load(out / f"{route.name}.map"), str(route), options=o)
+        assert timing_free(line) == timing_free(dict(serial, dataset=str(route)))
+    # Bad usage: exit 2, one line.
+    r = run_cli(cli, "evaluate", "--scheduler", address)
+    assert r.returncode == 2 and len(r.stderr.splitlines()) == 1 and "--dataset" in r.stderr
+    # Without the flag nothing changes: the C++ evaluate takes one dataset folder.
+    r = run_cli(cli, "evaluate", "--dataset", two, "--map", maps)
+    assert r.returncode == 1 and "tasks.json" in r.stderr and len(r.stderr.splitlines()) == 1
+
+
+def test_cli_without_distributed_fails_with_one_line(cli, tmp_path):
+    fake = tmp_path / "fake" / "distributed"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("raise ImportError('distributed is not installed here')\n")
+    r = run_cli(cli, "evaluate", "--scheduler", "tcp://127.0.0.1:8786", "--dataset", tmp_path,
+                env={"PYTHONPATH": str(tmp_path / "fake")})
+    assert r.returncode == 1 and len(r.stderr.splitlines()) == 1
+    assert "'distributed' is not installed" in r.stderr
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "changedet.distributed"], capture_output=True, text=True)
+    assert r.returncode == 2 and "evaluate | map build" in r.stderr
