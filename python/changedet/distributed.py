@@ -558,7 +558,7 @@ def _write_segment_folder(route, first, count, folder):
     (folder / "images").mkdir(parents=True, exist_ok=True)
     wanted = {p.name: p.resolve() for p in images[first:first + count]}
     for old in (folder / "images").iterdir():
-        if old.name not in wanted or os.readlink(old) != str(wanted[old.name]):
+        if old.name not in wanted or not old.is_symlink() or os.readlink(old) != str(wanted[old.name]):
             old.unlink()
     for name, target in wanted.items():
         link = folder / "images" / name
@@ -637,8 +637,7 @@ def _build_shard(shard, options_dict, vocabulary_path, vocabulary_hash, storage,
     """Task: builds one shard's map into the storage folder (ChangeDetector.save writes a temp
     file beside it and renames it), unless `previous` (its catalogue entry from an earlier
     run) has the same input and options hashes and its map is intact. Returns the entry."""
-    entry = dict(shard)
-    entry["input_hash"] = input_hash(shard["sequence"])
+    entry = dict(shard)  # with its "input_hash", computed by a task of its own
     entry["options_hash"] = options_hash(options_dict, vocabulary_hash)
     entry["map"] = shard["name"] + ".map"
     path = pathlib.Path(storage) / entry["map"]
@@ -686,6 +685,10 @@ def build_maps(client, sequences, options, progress=False):
     catalogue = storage / CATALOGUE_NAME
     previous = MapSet.read(catalogue) if catalogue.exists() else None
     plan = _plan_shards(sequences, options, storage)
+    # Input hashes on the workers (they read every image once; the client may be a laptop).
+    hashes = client.gather([client.submit(input_hash, s["sequence"], pure=False) for s in plan])
+    for shard, h in zip(plan, hashes):
+        shard["input_hash"] = h
 
     vocabulary_path = storage / VOCABULARY_NAME
     if options.vocabulary:
@@ -699,7 +702,7 @@ def build_maps(client, sequences, options, progress=False):
         total = sum(len(_c.Sequence.open(r)) for r in sequences)
         stride = max(1, total // options.vocabulary_sample_frames)
         sample_key = hashlib.sha256(json.dumps(
-            {"routes": [input_hash(r) for r in sequences], "stride": stride, "options": detector_dict,
+            {"shards": [s["input_hash"] for s in plan], "stride": stride, "options": detector_dict,
              "version": _c.__version__}, sort_keys=True).encode()).hexdigest()
         old = previous.vocabulary if previous else {}
         if old.get("sample_key") == sample_key and vocabulary_path.exists() and \

@@ -252,9 +252,11 @@ def test_long_routes_become_overlapping_segments(routes, built, cluster, tmp_pat
     assert cdd.segment_ranges(36, 24, 8) == [(0, 24), (12, 24)]  # the last one ends at the last frame
     assert cdd.segment_ranges(100, 40, 10) == [(0, 40), (30, 40), (60, 40)]
     assert cdd.segment_ranges(20, 24, 8) == [(0, 20)] and cdd.segment_ranges(20, 0, 8) == [(0, 20)]
+    route = tmp_path / "route0"
+    shutil.copytree(routes[0], route)
     options = cdd.BuildOptions(storage=str(tmp_path / "maps"), detector=small_options(),
                                vocabulary=str(storage / "vocabulary.vocab"), segment_frames=24, segment_overlap=8)
-    segmented = cdd.build_maps(client, routes[:1], options)
+    segmented = cdd.build_maps(client, [route], options)
     assert [(s["name"], s["route"], s["first_frame"], s["frames"]) for s in segmented.shards] == \
         [("route0.000", "route0", 0, 24), ("route0.001", "route0", 12, 24)]
     whole = mapset.shard("route0")["bbox"]
@@ -264,8 +266,14 @@ def test_long_routes_become_overlapping_segments(routes, built, cluster, tmp_pat
     det = cd.ChangeDetector(small_options())
     det.set_vocabulary(cd.Vocabulary.open_file(str(tmp_path / "maps" / "vocabulary.vocab")))
     det.build_map(cd.Sequence.open(segmented.shards[1]["sequence"]))
-    det.save(tmp_path / "maps" / "serial.map")
-    assert map_content(tmp_path / "maps" / "serial.map") == map_content(tmp_path / "maps" / "route0.001.map")
+    det.save(tmp_path / "serial.map")
+    assert map_content(tmp_path / "serial.map") == map_content(tmp_path / "maps" / "route0.001.map")
+    # A frame of the second segment only changes: the rerun rebuilds that segment alone.
+    images = sorted((route / "images").iterdir())
+    shutil.copy(images[30], images[31])
+    rerun = cdd.build_maps(client, [route], options)
+    assert rerun.skipped == ["route0.000"]
+    assert rerun.shards[1]["input_hash"] != segmented.shards[1]["input_hash"]
 
 
 def test_shards_near_a_position_and_cache_budget(built):
