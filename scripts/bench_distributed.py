@@ -4,6 +4,8 @@ map building and batch detection with 1 and 2 Dask worker processes against a pl
 the same run, Dask's per-task overhead, map bytes per frame and memory per open shard.
 
     PYTHONPATH=build/python nice -n 10 /usr/bin/python3 scripts/bench_distributed.py [--routes 4] [--frames 60]
+    ... scripts/bench_distributed.py --sequences ../shared/data/kitti-vo-mini/KITTI_sequence_1,...  (real routes;
+        the queries are frames of the routes themselves)
 
 Prints a table and, with --json FILE, the figures as JSON. Not a test: nothing is asserted.
 """
@@ -45,10 +47,15 @@ def simulate_routes(root, args):
 
 
 def query_paths(routes, per_route):
+    """The routes' task queries (simulated routes), else per_route frames spread over each route."""
     out = []
     for r in routes:
-        tasks = json.loads((r / "tasks.json").read_text())["tasks"]
-        out += [str(r / t["query"]) for t in tasks[:per_route]]
+        if (r / "tasks.json").exists():
+            tasks = json.loads((r / "tasks.json").read_text())["tasks"]
+            out += [str(r / t["query"]) for t in tasks[:per_route]]
+        else:
+            seq = cd.Sequence.open(str(r))
+            out += [seq.frame(i).image_path for i in range(0, len(seq), max(1, len(seq) // per_route))][:per_route]
     return out
 
 
@@ -78,6 +85,19 @@ def timed(fn):
     return time.perf_counter() - t, value
 
 
+def cpu_seconds():
+    import resource
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def timed_cpu(fn):
+    """(wall s, CPU s of this process) of fn(): CPU time does not depend on what else runs."""
+    c = cpu_seconds()
+    wall, _ = timed(fn)
+    return wall, cpu_seconds() - c
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--routes", type=int, default=4)
@@ -86,15 +106,21 @@ def main():
     p.add_argument("--words", type=int, default=256, help="vocabulary words")
     p.add_argument("--queries", type=int, default=6, help="query images per route")
     p.add_argument("--noop-tasks", type=int, default=400)
+    p.add_argument("--sequences", help="comma-separated real routes instead of simulated ones")
     p.add_argument("--json", help="write the figures here")
     args = p.parse_args()
     from distributed import Client, LocalCluster
 
+    cdd.set_opencv_threads(1)  # the plain loop on one core, like each worker below
     figures = {"routes": args.routes, "frames_per_route": args.frames, "size": args.size, "words": args.words,
                "cpus": os.cpu_count(), "load_average_at_start": os.getloadavg()[0]}
     with tempfile.TemporaryDirectory(prefix="bench_distributed.") as tmp:
         root = pathlib.Path(tmp)
-        routes = simulate_routes(root, args)
+        if args.sequences:
+            routes = [pathlib.Path(r).resolve() for r in args.sequences.split(",")]
+            args.routes, figures["routes"], figures["size"] = len(routes), len(routes), "real"
+        else:
+            routes = simulate_routes(root, args)
         opt = small_options(args)
         images = query_paths(routes, args.queries)
 
@@ -111,14 +137,25 @@ def main():
                 d.set_vocabulary(v)
                 d.build_map(cd.Sequence.open(str(r)))
                 d.save(str(root / "serial.map"))
-        figures["build_plain_loop_s"], _ = timed(serial_build)
+        figures["build_plain_loop_s"], figures["build_plain_loop_cpu_s"] = timed_cpu(serial_build)
 
         mapset = cdd.MapSet.read(root / "maps0" / cdd.CATALOGUE_NAME)
 
         def serial_detect():
             return [mapset.detect(cdd.read_image(q)) for q in images]
         serial_detect()  # open the shards (the workers' caches are warmed the same way below)
-        figures["detect_plain_loop_s"], _ = timed(serial_detect)
+        figures["detect_plain_loop_s"], figures["detect_plain_loop_cpu_s"] = timed_cpu(serial_detect)
+
+        # What a query costs per shard searched (each shard's localize extracts the query's
+        # features again) and the stages of one detect.
+        image0 = cdd.read_image(images[0])
+        one = [mapset.shards[0]["name"]]
+        t, _ = timed(lambda: [mapset.localize(image0, 10, shards=one) for _ in range(5)])
+        figures["localize_ms_one_shard"] = 1000 * t / 5
+        t, _ = timed(lambda: [mapset.localize(image0, 10) for _ in range(5)])
+        figures["localize_ms_all_shards"] = 1000 * t / 5
+        stages = [mapset.detect(image0)["ms"] for _ in range(3)]
+        figures["detect_stage_ms"] = {k: sorted(s[k] for s in stages)[1] for k in stages[0]}
 
         def noop_loop():
             return [noop(i) for i in range(args.noop_tasks)]
@@ -127,6 +164,7 @@ def main():
         for workers in (1, 2):
             with LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=None, silence_logs=40) as c, \
                     Client(c) as client:
+                client.run(cdd.set_opencv_threads, 1)  # one core a worker, as the plain loop
                 storage = root / f"maps{workers}w"
                 t, _ = timed(lambda: cdd.build_maps(client, routes, cdd.BuildOptions(
                     storage=str(storage), detector=opt, vocabulary=vocabulary)))
@@ -137,7 +175,8 @@ def main():
                 t, _ = timed(lambda: client.gather([client.submit(noop, i, pure=False) for i in range(args.noop_tasks)]))
                 figures[f"noop_{workers}w_s"] = t
 
-        frames = args.routes * args.frames
+        frames = sum(s["frames"] for s in first.shards)
+        figures["frames_per_route"] = frames / len(first.shards)
         map_bytes = sum(s["bytes"] for s in first.shards)
         figures.update(
             frames=frames, queries=len(images), map_bytes=map_bytes, map_bytes_per_frame=map_bytes / frames,
@@ -147,6 +186,8 @@ def main():
                                "2w": frames / f["build_2w_s"]}
     f["detect_images_per_s"] = {"plain": f["queries"] / f["detect_plain_loop_s"], "1w": f["queries"] / f["detect_1w_s"],
                                 "2w": f["queries"] / f["detect_2w_s"]}
+    f["cpu_s_per_frame_build"] = f["build_plain_loop_cpu_s"] / frames
+    f["cpu_s_per_query_detect"] = f["detect_plain_loop_cpu_s"] / f["queries"]
     f["scaling_2w_over_1w"] = {"build": f["build_1w_s"] / f["build_2w_s"], "detect": f["detect_1w_s"] / f["detect_2w_s"]}
     f["dask_overhead_ms_per_task"] = {
         "noop_1w": 1000 * (f["noop_1w_s"] - f["noop_plain_loop_s"]) / args.noop_tasks,
@@ -156,11 +197,15 @@ def main():
         ("map build, frames/s", f["build_frames_per_s"]),
         ("detect, images/s", f["detect_images_per_s"]),
     ]
-    print(f"{args.routes} routes x {args.frames} frames at {args.size}, {f['queries']} queries, {os.cpu_count()} CPUs "
+    print(f"{args.routes} routes x {f['frames_per_route']:.0f} frames at {f['size']}, {f['queries']} queries, {os.cpu_count()} CPUs "
           f"(load {f['load_average_at_start']:.1f} at start)")
     print(f"{'':24} {'plain loop':>11} {'1 worker':>9} {'2 workers':>10} {'2w/1w':>6}")
     for (name, v), key in zip(rows, ("build", "detect")):
         print(f"{name:24} {v['plain']:11.2f} {v['1w']:9.2f} {v['2w']:10.2f} {f['scaling_2w_over_1w'][key]:6.2f}")
+    print(f"CPU per frame built {1000 * f['cpu_s_per_frame_build']:.0f} ms, per query detected "
+          f"{1000 * f['cpu_s_per_query_detect']:.0f} ms ({len(first.shards)} shards searched)")
+    print(f"localize over 1 shard {f['localize_ms_one_shard']:.1f} ms, over all {len(first.shards)} "
+          f"{f['localize_ms_all_shards']:.1f} ms; detect stages (ms) {json.dumps(f['detect_stage_ms'])}")
     o = f["dask_overhead_ms_per_task"]
     print(f"Dask overhead per task (1 worker - plain loop): no-op {o['noop_1w']:.2f} ms, detect {o['detect_1w']:.1f} ms, "
           f"map build {o['build_1w']:.0f} ms")

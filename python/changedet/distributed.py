@@ -223,6 +223,27 @@ def _cache_budget(cache_bytes):
     return int(os.environ.get("CHANGEDET_SHARD_CACHE_BYTES", DEFAULT_CACHE_BYTES))
 
 
+def set_opencv_threads(n):
+    """Threads of OpenCV's parallel loops (changedet's feature extraction, index building) in
+    this process; returns the previous number. One Dask worker process per core wants 1:
+    ``client.run(changedet.distributed.set_opencv_threads, 1)``, or preload this module
+    (``dask-worker --preload changedet.distributed``) with CHANGEDET_OPENCV_THREADS=1."""
+    import cv2
+    if n < 1:
+        raise ValueError(f"set_opencv_threads: expected n >= 1, got {n}")
+    previous = cv2.getNumThreads()
+    cv2.setNumThreads(int(n))
+    return previous
+
+
+def dask_setup(worker):
+    """Dask's preload hook (``dask-worker --preload changedet.distributed``): applies
+    CHANGEDET_OPENCV_THREADS when set."""
+    threads = os.environ.get("CHANGEDET_OPENCV_THREADS")
+    if threads:
+        set_opencv_threads(int(threads))
+
+
 # ---- the map set --------------------------------------------------------------------------
 
 MapSetMatch = collections.namedtuple("MapSetMatch", "shard frame distance")

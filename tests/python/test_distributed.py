@@ -351,3 +351,17 @@ def test_cli_without_distributed_fails_with_one_line(cli, tmp_path):
     import sys
     r = subprocess.run([sys.executable, "-m", "changedet.distributed"], capture_output=True, text=True)
     assert r.returncode == 2 and "evaluate | map build" in r.stderr
+
+
+def test_worker_threads_from_the_preload_hook(monkeypatch):
+    import cv2
+    previous = cdd.set_opencv_threads(1)
+    try:
+        assert cv2.getNumThreads() == 1
+        monkeypatch.setenv("CHANGEDET_OPENCV_THREADS", "2")
+        cdd.dask_setup(worker=None)  # what `dask-worker --preload changedet.distributed` calls
+        assert cv2.getNumThreads() == 2
+        with pytest.raises(ValueError, match="n >= 1"):
+            cdd.set_opencv_threads(0)
+    finally:
+        cdd.set_opencv_threads(previous)
