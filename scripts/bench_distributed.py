@@ -166,12 +166,19 @@ def main():
                     Client(c) as client:
                 client.run(cdd.set_opencv_threads, 1)  # one core a worker, as the plain loop
                 storage = root / f"maps{workers}w"
+
+                def workers_cpu():
+                    return sum(client.run(cpu_seconds).values())
+                c0 = workers_cpu()
                 t, _ = timed(lambda: cdd.build_maps(client, routes, cdd.BuildOptions(
                     storage=str(storage), detector=opt, vocabulary=vocabulary)))
                 figures[f"build_{workers}w_s"] = t
+                figures[f"build_{workers}w_cores_used"] = (workers_cpu() - c0) / t
                 cdd.detect_many(client, mapset, images, batch_size=1)  # warm every worker's shard cache
+                c0 = workers_cpu()
                 t, _ = timed(lambda: cdd.detect_many(client, mapset, images, batch_size=1))
                 figures[f"detect_{workers}w_s"] = t
+                figures[f"detect_{workers}w_cores_used"] = (workers_cpu() - c0) / t
                 t, _ = timed(lambda: client.gather([client.submit(noop, i, pure=False) for i in range(args.noop_tasks)]))
                 figures[f"noop_{workers}w_s"] = t
 
@@ -202,6 +209,8 @@ def main():
     print(f"{'':24} {'plain loop':>11} {'1 worker':>9} {'2 workers':>10} {'2w/1w':>6}")
     for (name, v), key in zip(rows, ("build", "detect")):
         print(f"{name:24} {v['plain']:11.2f} {v['1w']:9.2f} {v['2w']:10.2f} {f['scaling_2w_over_1w'][key]:6.2f}")
+    print(f"cores the workers got (their CPU s / wall s): build {f['build_1w_cores_used']:.2f} with 1 worker, "
+          f"{f['build_2w_cores_used']:.2f} with 2; detect {f['detect_1w_cores_used']:.2f}, {f['detect_2w_cores_used']:.2f}")
     print(f"CPU per frame built {1000 * f['cpu_s_per_frame_build']:.0f} ms, per query detected "
           f"{1000 * f['cpu_s_per_query_detect']:.0f} ms ({len(first.shards)} shards searched)")
     print(f"localize over 1 shard {f['localize_ms_one_shard']:.1f} ms, over all {len(first.shards)} "

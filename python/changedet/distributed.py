@@ -153,6 +153,13 @@ def _detect_options_from_dict(d):
     return o
 
 
+def _detect_options(options):
+    """DetectOptions from DetectOptions, a dict of its fields, or None (the defaults)."""
+    if isinstance(options, _c.DetectOptions):
+        return options
+    return _detect_options_from_dict(_detect_options_to_dict(options))
+
+
 _EVALUATION_FIELDS = ("radius_m", "max_tasks", "sweep_r", "sweep_bits", "sweep_keyframe_step", "scorers",
                       "map_sequence")
 
@@ -356,7 +363,7 @@ class MapSet:
         ties go to the earlier shard in the catalogue, then the lower frame."""
         if top_r < 1:
             raise ValueError(f"MapSet.localize: top_r must be >= 1, got {top_r}")
-        o = options if isinstance(options, _c.DetectOptions) else _detect_options_from_dict(_detect_options_to_dict(options))
+        o = _detect_options(options)
         names = [s["name"] for s in self.shards] if shards is None else list(shards)
         if not names:
             raise ValueError("MapSet.localize: no shard to search")
@@ -372,7 +379,7 @@ class MapSet:
         """Localizes over the shards, then runs the shard's own detect on the best one: the
         detection as a JSON object (`changedet detect --json` keys) plus "shard" and
         "localization" (the merged top-R as {"shard", "frame", "distance"})."""
-        o = options if isinstance(options, _c.DetectOptions) else _detect_options_from_dict(_detect_options_to_dict(options))
+        o = _detect_options(options)
         top_r = o.top_r if o.top_r > 0 else 10
         ranked = self.localize(image, top_r, o, shards)
         if not ranked:

@@ -173,6 +173,18 @@ def test_evaluate_many_equals_serial(routes, built, cluster):
         o.max_tasks = 3
         serial = cd.evaluate(cd.ChangeDetector.load(job["map"]), job["dataset"], options=o)
         assert timing_free(rep) == timing_free(dict(serial, dataset=job["dataset"]))
+    # Without a map: built on the worker from the dataset, as `changedet evaluate` does.
+    vocabulary = str(storage / "vocabulary.vocab")
+    job = {"dataset": str(routes[2]), "vocabulary": vocabulary, "detector_options": small_options(),
+           "options": {"max_tasks": 2}}
+    [rep] = cdd.evaluate_many(client, [job])
+    det = cd.ChangeDetector(small_options())
+    det.set_vocabulary(cd.Vocabulary.open_file(vocabulary))
+    det.build_map(cd.Sequence.open(str(routes[2])))
+    o = cd.EvaluationOptions()
+    o.max_tasks = 2
+    assert timing_free(rep) == timing_free(dict(cd.evaluate(det, str(routes[2]), options=o), dataset=str(routes[2])))
+    assert cdd.evaluate_one(job)["tasks"] == rep["tasks"]
     with pytest.raises(ValueError, match="unknown key"):
         cdd.evaluate_many(client, [{"dataset": str(routes[0]), "options": {"max_task": 3}}])
 
