@@ -17,6 +17,9 @@ distributed = pytest.importorskip("distributed", reason="python3-distributed is 
 import changedet as cd  # noqa: E402
 import changedet.distributed as cdd  # noqa: E402
 
+# distributed 2022.12 on tornado 6.2 warns from inside LocalCluster; not ours to fix.
+pytestmark = pytest.mark.filterwarnings("ignore:make_current is deprecated:DeprecationWarning")
+
 ROUTES = 4
 FRAMES = 36
 
