@@ -40,7 +40,7 @@ def test_build_map_reports_every_frame_of_each_stage(small_map):
     for stage, done, total in rec.calls:
         per_stage.setdefault(stage, []).append((done, total))
     assert list(per_stage) == ["odometry", "motion prior", "vocabulary features", "vocabulary", "localization index",
-                               "keyframe features"]
+                               "keyframe features", "calibration"]
     assert [d for d, _ in per_stage["odometry"]] == list(range(0, 61))
     assert [d for d, _ in per_stage["localization index"]] == list(range(1, 61))
     rounds = per_stage["motion prior"]
@@ -48,6 +48,9 @@ def test_build_map_reports_every_frame_of_each_stage(small_map):
     words = [d for d, _ in per_stage["vocabulary"]]
     assert words == sorted(words) and words[-1] == det.vocabulary_words
     assert sorted(d for d, _ in per_stage["keyframe features"]) == list(range(1, stats.keyframes + 1))
+    # calibration scores min(keyframes, calibration_keyframes) keyframes, reporting before each and at the end
+    count = min(stats.keyframes, opt.calibration_keyframes)
+    assert [d for d, _ in per_stage["calibration"]] == list(range(0, count + 1))
     assert stats.frames == 60 and det.has_map()
 
 
