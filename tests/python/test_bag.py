@@ -24,17 +24,40 @@ def run(cli, *args):
     return subprocess.run([cli, *map(str, args)], capture_output=True, text=True)
 
 
-@pytest.fixture(scope="module")
-def town(tmp_path_factory):
+def simulate_town(tmp_path_factory, name):
+    """The CLI and a simulated sequence of 60 frames (320x240, 5 fps, tasks every 6 frames) in a
+    new temporary folder: (exe, folder, the sequence). Skips outside ctest. Used by
+    test_ros2_bag.py too."""
     import os
     exe = os.environ.get("CHANGEDET_BIN")
     if not exe or not os.path.exists(exe):
         pytest.skip("CHANGEDET_BIN not set (run through ctest)")
-    root = tmp_path_factory.mktemp("bag")
+    root = tmp_path_factory.mktemp(name)
     data = root / "town"
     r = run(exe, "simulate", "--out", data, "--frames", "60", "--size", "320x240", "--fps", "5",
             "--exclusion", "12", "--task-step", "6", "--seed", "5")
     assert r.returncode == 0, r.stderr
+    return exe, root, data
+
+
+def check_frames_like_the_folder(seq, folder, kind, check_image):
+    """seq (a bag of `kind`) has the folder's frames, intrinsics, stamps and poses; frames 0, 17
+    and the last go to check_image(i, seq's image, the folder's image, gray) with gray False, then
+    True. Used by test_ros2_bag.py too."""
+    assert seq.kind == kind and len(seq) == len(folder)
+    assert seq.has_poses()
+    k, f = seq.intrinsics(), folder.intrinsics()
+    assert (k.fx, k.fy, k.cx, k.cy, k.width, k.height) == (f.fx, f.fy, f.cx, f.cy, f.width, f.height)
+    for i in (0, 17, len(seq) - 1):
+        assert seq.frame(i).timestamp == folder.frame(i).timestamp
+        np.testing.assert_allclose(seq.frame(i).pose.matrix3x4(), folder.frame(i).pose.matrix3x4(), atol=1e-9)
+        for gray in (False, True):
+            check_image(i, seq.load_image(i, gray=gray), folder.load_image(i, gray=gray), gray)
+
+
+@pytest.fixture(scope="module")
+def town(tmp_path_factory):
+    exe, root, data = simulate_town(tmp_path_factory, "bag")
     bags = {}
     for enc in ("file", "png", "mono8", "bgr8", "jpeg"):
         bags[enc] = root / f"town_{enc}.bag"
@@ -46,26 +69,17 @@ def test_bag_images_equal_the_folder(town):
     _, data, bags = town
     folder = cd.Sequence.open(str(data))
     for enc, path in bags.items():
-        seq = cd.Sequence.open(str(path))
-        assert seq.kind == "bag" and len(seq) == len(folder)
-        assert seq.has_poses()
-        k, f = seq.intrinsics(), folder.intrinsics()
-        assert (k.fx, k.fy, k.cx, k.cy, k.width, k.height) == (f.fx, f.fy, f.cx, f.cy, f.width, f.height)
-        for i in (0, 17, len(seq) - 1):
-            assert seq.frame(i).timestamp == folder.frame(i).timestamp
-            np.testing.assert_allclose(seq.frame(i).pose.matrix3x4(), folder.frame(i).pose.matrix3x4(), atol=1e-9)
-            gray, fgray = seq.load_image(i, gray=True), folder.load_image(i, gray=True)
-            color, fcolor = seq.load_image(i), folder.load_image(i)
+        def check_image(i, img, ref, gray):
             if enc == "file":  # the folder's own JPEG bytes
-                assert np.array_equal(color, fcolor) and np.array_equal(gray, fgray)
-            elif enc == "png":  # the folder's colour pixels, PNG-encoded
-                assert np.array_equal(color, fcolor)
-            elif enc == "bgr8":
-                assert np.array_equal(color, fcolor)
-            elif enc == "mono8":
-                assert np.array_equal(gray, fgray)
-            else:  # jpeg: lossy
-                assert np.abs(color.astype(int) - fcolor).mean() < 3
+                assert np.array_equal(img, ref)
+            elif enc in ("png", "bgr8") and not gray:  # the folder's colour pixels
+                assert np.array_equal(img, ref)
+            elif enc == "mono8" and gray:
+                assert np.array_equal(img, ref)
+            elif enc == "jpeg" and not gray:  # lossy
+                assert np.abs(img.astype(int) - ref).mean() < 3
+
+        check_frames_like_the_folder(cd.Sequence.open(str(path)), folder, "bag", check_image)
 
 
 def map_info(exe, path):

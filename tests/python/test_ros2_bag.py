@@ -14,22 +14,15 @@ import changedet as cd
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import ros2_writer  # noqa: E402
-from test_bag import EVALUATE_KEYS, check_cli_topics, compare_maps, evaluate_outputs, run  # noqa: E402
+from test_bag import (EVALUATE_KEYS, check_cli_topics, check_frames_like_the_folder, compare_maps,  # noqa: E402
+                      evaluate_outputs, run, simulate_town)
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "ros2"
 
 
 @pytest.fixture(scope="module")
 def town(tmp_path_factory):
-    import os
-    exe = os.environ.get("CHANGEDET_BIN")
-    if not exe or not os.path.exists(exe):
-        pytest.skip("CHANGEDET_BIN not set (run through ctest)")
-    root = tmp_path_factory.mktemp("ros2")
-    data = root / "town"
-    r = run(exe, "simulate", "--out", data, "--frames", "60", "--size", "320x240", "--fps", "5",
-            "--exclusion", "12", "--task-step", "6", "--seed", "5")
-    assert r.returncode == 0, r.stderr
+    exe, root, data = simulate_town(tmp_path_factory, "ros2")
     bags = {
         "mcap": root / "town.mcap",            # the folder's own JPEG bytes, uncompressed chunks, summary
         "mcap_scan": root / "town_scan.mcap",  # no summary: a linear scan
@@ -52,18 +45,11 @@ def test_ros2_bag_images_equal_the_folder(town):
     _, data, bags = town
     folder = cd.Sequence.open(str(data))
     for name, path in bags.items():
-        seq = cd.Sequence.open(str(path))
-        assert seq.kind == "ros2_bag" and len(seq) == len(folder), name
-        assert seq.has_poses()
-        k, f = seq.intrinsics(), folder.intrinsics()
-        assert (k.fx, k.fy, k.cx, k.cy, k.width, k.height) == (f.fx, f.fy, f.cx, f.cy, f.width, f.height)
-        for i in (0, 17, len(seq) - 1):
-            assert seq.frame(i).timestamp == folder.frame(i).timestamp
-            np.testing.assert_allclose(seq.frame(i).pose.matrix3x4(), folder.frame(i).pose.matrix3x4(), atol=1e-9)
-            if name.endswith("mono8"):
-                assert np.array_equal(seq.load_image(i, gray=True), folder.load_image(i, gray=True))
-            else:
-                assert np.array_equal(seq.load_image(i), folder.load_image(i))
+        def check_image(i, img, ref, gray):
+            if gray or not name.endswith("mono8"):  # mono8: the grey pixels only
+                assert np.array_equal(img, ref), (name, i, gray)
+
+        check_frames_like_the_folder(cd.Sequence.open(str(path)), folder, "ros2_bag", check_image)
 
 
 def test_map_build_from_a_ros2_bag_equals_the_folder(town, tmp_path):
