@@ -34,8 +34,8 @@ runs_of() {
     sequence) echo 20000 ;;
     options) echo 350000 ;;
     bag) echo 17000 ;;
-    mcap) echo 20000 ;;
-    db3) echo 20000 ;;
+    mcap) echo 25000 ;;
+    db3) echo 12000 ;;
     vocabulary_file) echo 200000 ;;
     *) echo 10000 ;;
   esac
