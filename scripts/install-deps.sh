@@ -11,6 +11,7 @@ packages=(
   python3-dask python3-distributed
   opencv-doc libonnx-testdata python3-opencv
   librosbag-storage-dev libroscpp-core-dev
+  libzstd-dev liblz4-dev libsqlite3-dev python3-lz4
   python3-rosbag python3-sensor-msgs python3-nav-msgs python3-geometry-msgs
 )
 if [ "${CHANGEDET_WITH_CLANG:-0}" = 1 ]; then

@@ -24,17 +24,40 @@ def run(cli, *args):
     return subprocess.run([cli, *map(str, args)], capture_output=True, text=True)
 
 
-@pytest.fixture(scope="module")
-def town(tmp_path_factory):
+def simulate_town(tmp_path_factory, name):
+    """The CLI and a simulated sequence of 60 frames (320x240, 5 fps, tasks every 6 frames) in a
+    new temporary folder: (exe, folder, the sequence). Skips outside ctest. Used by
+    test_ros2_bag.py too."""
     import os
     exe = os.environ.get("CHANGEDET_BIN")
     if not exe or not os.path.exists(exe):
         pytest.skip("CHANGEDET_BIN not set (run through ctest)")
-    root = tmp_path_factory.mktemp("bag")
+    root = tmp_path_factory.mktemp(name)
     data = root / "town"
     r = run(exe, "simulate", "--out", data, "--frames", "60", "--size", "320x240", "--fps", "5",
             "--exclusion", "12", "--task-step", "6", "--seed", "5")
     assert r.returncode == 0, r.stderr
+    return exe, root, data
+
+
+def check_frames_like_the_folder(seq, folder, kind, check_image):
+    """seq (a bag of `kind`) has the folder's frames, intrinsics, stamps and poses; frames 0, 17
+    and the last go to check_image(i, seq's image, the folder's image, gray) with gray False, then
+    True. Used by test_ros2_bag.py too."""
+    assert seq.kind == kind and len(seq) == len(folder)
+    assert seq.has_poses()
+    k, f = seq.intrinsics(), folder.intrinsics()
+    assert (k.fx, k.fy, k.cx, k.cy, k.width, k.height) == (f.fx, f.fy, f.cx, f.cy, f.width, f.height)
+    for i in (0, 17, len(seq) - 1):
+        assert seq.frame(i).timestamp == folder.frame(i).timestamp
+        np.testing.assert_allclose(seq.frame(i).pose.matrix3x4(), folder.frame(i).pose.matrix3x4(), atol=1e-9)
+        for gray in (False, True):
+            check_image(i, seq.load_image(i, gray=gray), folder.load_image(i, gray=gray), gray)
+
+
+@pytest.fixture(scope="module")
+def town(tmp_path_factory):
+    exe, root, data = simulate_town(tmp_path_factory, "bag")
     bags = {}
     for enc in ("file", "png", "mono8", "bgr8", "jpeg"):
         bags[enc] = root / f"town_{enc}.bag"
@@ -46,32 +69,66 @@ def test_bag_images_equal_the_folder(town):
     _, data, bags = town
     folder = cd.Sequence.open(str(data))
     for enc, path in bags.items():
-        seq = cd.Sequence.open(str(path))
-        assert seq.kind == "bag" and len(seq) == len(folder)
-        assert seq.has_poses()
-        k, f = seq.intrinsics(), folder.intrinsics()
-        assert (k.fx, k.fy, k.cx, k.cy, k.width, k.height) == (f.fx, f.fy, f.cx, f.cy, f.width, f.height)
-        for i in (0, 17, len(seq) - 1):
-            assert seq.frame(i).timestamp == folder.frame(i).timestamp
-            np.testing.assert_allclose(seq.frame(i).pose.matrix3x4(), folder.frame(i).pose.matrix3x4(), atol=1e-9)
-            gray, fgray = seq.load_image(i, gray=True), folder.load_image(i, gray=True)
-            color, fcolor = seq.load_image(i), folder.load_image(i)
+        def check_image(i, img, ref, gray):
             if enc == "file":  # the folder's own JPEG bytes
-                assert np.array_equal(color, fcolor) and np.array_equal(gray, fgray)
-            elif enc == "png":  # the folder's colour pixels, PNG-encoded
-                assert np.array_equal(color, fcolor)
-            elif enc == "bgr8":
-                assert np.array_equal(color, fcolor)
-            elif enc == "mono8":
-                assert np.array_equal(gray, fgray)
-            else:  # jpeg: lossy
-                assert np.abs(color.astype(int) - fcolor).mean() < 3
+                assert np.array_equal(img, ref)
+            elif enc in ("png", "bgr8") and not gray:  # the folder's colour pixels
+                assert np.array_equal(img, ref)
+            elif enc == "mono8" and gray:
+                assert np.array_equal(img, ref)
+            elif enc == "jpeg" and not gray:  # lossy
+                assert np.abs(img.astype(int) - ref).mean() < 3
+
+        check_frames_like_the_folder(cd.Sequence.open(str(path)), folder, "bag", check_image)
 
 
 def map_info(exe, path):
     r = run(exe, "map", "info", path, "--json", "-")
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
+
+
+def compare_maps(exe, ref, other, allowed=("map.frames", "egomotion.odometry")):
+    """The same frames, keyframes, words and parameters; every section byte for byte except the
+    frame table, whose image paths are empty for a bag (its frames are no files), and the
+    odometry, which records each frame's time in ms (two builds of the same folder differ there
+    too) and, with poses, a metric scale from poses that went through a quaternion in the bag
+    (equal to 1e-9, not to the last bit). Used by test_ros2_bag.py too."""
+    ri, info = map_info(exe, ref), map_info(exe, other)
+    for key in ("frames", "keyframes", "motion_words", "vocabulary_words", "parameters"):
+        assert info[key] == ri[key], (other, key)
+    a, b = cd.MapFileReader(str(ref)), cd.MapFileReader(str(other))
+    names = [n for n, _ in a.sections()]
+    assert names == [n for n, _ in b.sections()]
+    differing = [n for n in names if a.read(n) != b.read(n)]
+    assert set(differing) <= set(allowed) and "map.frames" in differing, (other, differing)
+    return differing
+
+
+def evaluate_outputs(exe, runs, tmp_path):
+    """`evaluate --max-tasks 3 --json` of each (name, args) run: name -> its JSON."""
+    out = {}
+    for name, args in runs:
+        r = run(exe, "evaluate", *args, "--max-tasks", "3", "--json", tmp_path / f"{name}.json")
+        assert r.returncode == 0, r.stderr
+        out[name] = json.loads((tmp_path / f"{name}.json").read_text())
+    return out
+
+
+EVALUATE_KEYS = ("tasks", "boxes", "iair", "iair_without_motion_prior", "localization")
+
+
+def check_cli_topics(exe, two, tmp_path):
+    """The CLI on a bag of two image topics (/camera/image_raw, /left/image_raw) of 8 frames."""
+    r = run(exe, "odometry", "--sequence", two, "--json", tmp_path / "o.json")
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "2 image topics" in lines[0] and "/left/image_raw" in lines[0] and "--topic" in lines[0]
+    r = run(exe, "odometry", "--sequence", two, "--topic", "/camera/image_raw", "--json", tmp_path / "o.json")
+    assert r.returncode == 0, r.stderr
+    assert len(json.loads((tmp_path / "o.json").read_text())["frames"]) == 8
+    r = run(exe, "vocab", "train", "--sequence", two, "--topic", "/nope", "--out", tmp_path / "v.voc")
+    assert r.returncode == 1 and "/nope is not a topic" in r.stderr
 
 
 def test_map_build_from_a_bag_equals_the_folder(town, tmp_path):
@@ -93,25 +150,9 @@ def test_map_build_from_a_bag_equals_the_folder(town, tmp_path):
         r = run(exe, "map", "build", *args, "--out", out)
         assert r.returncode == 0, r.stderr
 
-    def compare(ref, name, allowed):
-        # The same frames, keyframes, words and parameters; every section byte for byte except
-        # the frame table, whose image paths are empty for a bag (its frames are no files), and
-        # the odometry, which records each frame's time in ms (two builds of the same folder
-        # differ there too) and, with poses, a metric scale from poses that went through a
-        # quaternion in the bag (equal to 1e-9, not to the last bit).
-        ri, info = map_info(exe, maps[ref]), map_info(exe, maps[name])
-        for key in ("frames", "keyframes", "motion_words", "vocabulary_words", "parameters"):
-            assert info[key] == ri[key], (name, key)
-        a, b = cd.MapFileReader(str(maps[ref])), cd.MapFileReader(str(maps[name]))
-        names = [n for n, _ in a.sections()]
-        assert names == [n for n, _ in b.sections()]
-        differing = [n for n in names if a.read(n) != b.read(n)]
-        assert set(differing) <= allowed and "map.frames" in differing, (name, differing)
-        return differing
-
     # The bag of the folder's own JPEG bytes: the same map.
     for ref, name in (("bare_folder", "bare_file"), ("folder", "file")):
-        compare(ref, name, {"map.frames", "egomotion.odometry"})
+        compare_maps(exe, maps[ref], maps[name])
     # The mono8 bag holds the folder's images decoded in grey: the same keyframes, but the BoLCF
     # and SBoW sections differ (a map build reads colour frames for them, and a grey frame made
     # colour is not the colour frame).
@@ -121,14 +162,10 @@ def test_map_build_from_a_bag_equals_the_folder(town, tmp_path):
 
 def test_evaluate_on_a_bag_equals_the_folder(town, tmp_path):
     exe, data, bags = town
-    out = {}
-    for name, args in (("folder", ["--dataset", data]),
-                       ("bag", ["--dataset", bags["file"], "--tasks", data / "tasks.json",
-                                "--topic", "/camera/image_raw/compressed"])):
-        r = run(exe, "evaluate", *args, "--max-tasks", "3", "--json", tmp_path / f"{name}.json")
-        assert r.returncode == 0, r.stderr
-        out[name] = json.loads((tmp_path / f"{name}.json").read_text())
-    for key in ("tasks", "boxes", "iair", "iair_without_motion_prior", "localization"):
+    out = evaluate_outputs(exe, (("folder", ["--dataset", data]),
+                                 ("bag", ["--dataset", bags["file"], "--tasks", data / "tasks.json",
+                                          "--topic", "/camera/image_raw/compressed"])), tmp_path)
+    for key in EVALUATE_KEYS:
         assert out["bag"][key] == out["folder"][key], key
     r = run(exe, "evaluate", "--dataset", bags["file"])
     assert r.returncode == 2 and "--tasks" in r.stderr
@@ -138,17 +175,9 @@ def test_cli_topics(town, tmp_path):
     exe, data, bags = town
     two = tmp_path / "two.bag"
     bag_writer.write_bag(data, two, encoding="mono8", frames=8, extra_image_topic="/left/image_raw")
-    r = run(exe, "odometry", "--sequence", two, "--json", tmp_path / "o.json")
-    assert r.returncode == 1
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "2 image topics" in lines[0] and "/left/image_raw" in lines[0] and "--topic" in lines[0]
-    r = run(exe, "odometry", "--sequence", two, "--topic", "/camera/image_raw", "--json", tmp_path / "o.json")
-    assert r.returncode == 0, r.stderr
-    assert len(json.loads((tmp_path / "o.json").read_text())["frames"]) == 8
+    check_cli_topics(exe, two, tmp_path)
     r = run(exe, "map", "build", "--sequence", data, "--topic", "/camera/image_raw", "--out", tmp_path / "x.map")
     assert r.returncode == 2 and "not a ROS bag" in r.stderr
-    r = run(exe, "vocab", "train", "--sequence", two, "--topic", "/nope", "--out", tmp_path / "v.voc")
-    assert r.returncode == 1 and "/nope is not a topic" in r.stderr
 
 
 def test_bad_bags(town, tmp_path, tried):
