@@ -60,6 +60,15 @@ def main(folder):
         for name, ev in calibrated:
             cells = " | ".join(f"{fmt(c['static_rate'], 4)} | {fmt(c['box_recall'])}" for c in ev["calibration"])
             print(f"| {name} | {cells} |")
+    # Localization and time per query of the same runs (ms: means over the tasks).
+    print()
+    print("| set | tasks | top-1 | probe points per query | ms localize / extract / paper score |")
+    print("|---|---|---|---|---|")
+    for name, ev in rows:
+        ms = ev.get("ms_per_query", {})
+        print(f"| {name} | {ev['tasks']} | {fmt(ev['localization']['top1'], 2)} | "
+              f"{fmt(ev.get('probe_points_per_query'), 0)} | {fmt(ms.get('localize'), 0)} / "
+              f"{fmt(ms.get('extract'), 0)} / {fmt(ms.get('score'), 1)} |")
     return 0
 
 

@@ -17,13 +17,20 @@
 
 namespace changedet::facade_detail {
 
-/// Up to `count` frames of [first, first + n), evenly spaced, grey.
+/// Up to `count` positions of [first, first + n), evenly spaced.
+inline std::vector<std::size_t> evenly_spaced_positions(std::size_t first, std::size_t n, std::size_t count) {
+  std::vector<std::size_t> positions;
+  count = std::min(count, n);
+  for (std::size_t k = 0; k < count; ++k) positions.push_back(first + k * n / count);
+  return positions;
+}
+
+/// The frames at evenly_spaced_positions, grey.
 inline std::vector<cv::Mat> evenly_spaced_frames(const Sequence& sequence, std::size_t first, std::size_t n,
                                                  std::size_t count) {
   std::vector<cv::Mat> frames;
-  count = std::min(count, n);
-  for (std::size_t k = 0; k < count; ++k)
-    frames.push_back(sequence.load_image(first + k * n / count, cv::IMREAD_GRAYSCALE));
+  for (std::size_t p : evenly_spaced_positions(first, n, count))
+    frames.push_back(sequence.load_image(p, cv::IMREAD_GRAYSCALE));
   return frames;
 }
 

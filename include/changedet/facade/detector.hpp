@@ -385,27 +385,7 @@ class ChangeDetector {
                                              bool use_motion_prior = true,
                                              std::optional<std::vector<imgdiff::ChangeBlob>>* blobs = nullptr) const {
     require_map("verified_detection");
-    sbow::ScorerOptions so = options_.scorer;
-    so.use_motion_prior = so.use_motion_prior && use_motion_prior && prior_ != nullptr;
-    if (blobs) blobs->reset();
-    if (!background_ || !options_.background.enabled || refs.empty())
-      return sbow::detect_verified(image, query, refs, *extractor_, so.use_motion_prior ? prior_.get() : nullptr, so,
-                                   options_.verified);
-    const cv::Mat evidence = background_->evidence(image, options_.background);
-    std::vector<imgdiff::ChangeBlob> found =
-        imgdiff::change_blobs(evidence, options_.background.blob_threshold, options_.background.blob_min_area);
-    const std::vector<Keypoint> peaks = facade_detail::blob_peak_keypoints(found, image.size());
-    const sbow::ImageFeatures points = facade_detail::with_points(query, image, peaks, *extractor_);
-    sbow::VerifiedDetection vd = sbow::detect_verified(image, points, refs, *extractor_,
-                                                       so.use_motion_prior ? prior_.get() : nullptr, so, options_.verified);
-    vd.probes += peaks.size();
-    std::vector<cv::Point2f> at;
-    for (const auto& k : vd.points.keypoints) at.emplace_back(k.x, k.y);
-    const std::vector<float> e = imgdiff::sample(evidence, at);
-    for (std::size_t i = 0; i < vd.scores.size(); ++i)
-      vd.scores[i].likelihood += static_cast<float>(options_.background.weight * e[i]);
-    if (blobs) *blobs = std::move(found);
-    return vd;
+    return verified_detection_with(background_.get(), image, query, refs, use_motion_prior, blobs);
   }
 
   /// Scores extracted query features against loaded reference keyframes with `scorer`
@@ -880,35 +860,96 @@ class ChangeDetector {
   std::shared_ptr<const imgdiff::BackgroundModel> background_;
   std::shared_ptr<const sbow::ScoreCalibration> calibration_;
 
+  // verified_detection with the given background model (null: none); calibrate passes each
+  // keyframe the model of the other frames.
+  sbow::VerifiedDetection verified_detection_with(const imgdiff::BackgroundModel* background, const cv::Mat& image,
+                                                  const sbow::ImageFeatures& query,
+                                                  const std::vector<const sbow::ImageFeatures*>& refs,
+                                                  bool use_motion_prior,
+                                                  std::optional<std::vector<imgdiff::ChangeBlob>>* blobs) const {
+    sbow::ScorerOptions so = options_.scorer;
+    so.use_motion_prior = so.use_motion_prior && use_motion_prior && prior_ != nullptr;
+    if (blobs) blobs->reset();
+    if (!background || !options_.background.enabled || refs.empty())
+      return sbow::detect_verified(image, query, refs, *extractor_, so.use_motion_prior ? prior_.get() : nullptr, so,
+                                   options_.verified);
+    const cv::Mat evidence = background->evidence(image, options_.background);
+
+    std::vector<imgdiff::ChangeBlob> found =
+        imgdiff::change_blobs(evidence, options_.background.blob_threshold, options_.background.blob_min_area);
+    const std::vector<Keypoint> peaks = facade_detail::blob_peak_keypoints(found, image.size());
+    const sbow::ImageFeatures points = facade_detail::with_points(query, image, peaks, *extractor_);
+    sbow::VerifiedDetection vd = sbow::detect_verified(image, points, refs, *extractor_,
+                                                       so.use_motion_prior ? prior_.get() : nullptr, so, options_.verified);
+    vd.probes += peaks.size();
+    std::vector<cv::Point2f> at;
+    for (const auto& k : vd.points.keypoints) at.emplace_back(k.x, k.y);
+    const std::vector<float> e = imgdiff::sample(evidence, at);
+    for (std::size_t i = 0; i < vd.scores.size(); ++i)
+      vd.scores[i].likelihood += static_cast<float>(options_.background.weight * e[i]);
+    if (blobs) *blobs = std::move(found);
+    return vd;
+  }
+
   // Up to options_.calibration_keyframes keyframes, evenly spaced, each scored by the default
   // scorer against its calibration_references nearest other keyframes (what a query near it
-  // would be compared with); on a static camera the points inside the background's blobs are
-  // left out (they are objects, not static scene). Null when that gives fewer than 100 scores.
+  // would be compared with); on a static camera with the background model of the other frames,
+  // its points on moving objects left out. Null when that gives fewer than 100 scores.
   std::shared_ptr<const sbow::ScoreCalibration> calibrate(const Sequence& sequence, const Progress& progress) const {
     const std::vector<int> kfs = keyframes();
     const std::size_t count = std::min<std::size_t>(kfs.size(), static_cast<std::size_t>(options_.calibration_keyframes));
     if (count == 0 || kfs.size() < 2) return nullptr;
+    // On a static camera a keyframe scored with the map's model would be compared with a median
+    // it is part of, which a query never is: each keyframe gets the model of the other frames.
+    std::vector<std::size_t> model_positions;
+    std::vector<cv::Mat> model_frames;
+    if (background_) {
+      model_positions = facade_detail::evenly_spaced_positions(0, sequence.size(),
+                                                               static_cast<std::size_t>(options_.background.frames));
+      for (std::size_t p : model_positions) model_frames.push_back(sequence.load_image(p, cv::IMREAD_GRAYSCALE));
+    }
     std::vector<float> scores;
     for (std::size_t k = 0; k < count; ++k) {
       report(progress, "calibration", k, count);
       const std::size_t pos = k * kfs.size() / count;
+      std::optional<imgdiff::BackgroundModel> held_out;
+      if (background_) {
+        std::vector<cv::Mat> others;
+        for (std::size_t i = 0; i < model_positions.size(); ++i)
+          if (model_positions[i] != static_cast<std::size_t>(kfs[pos])) others.push_back(model_frames[i]);
+        if (others.size() >= 2 && others.size() < model_frames.size())
+          held_out = imgdiff::BackgroundModel::Create(others, options_.background);
+      }
+      const cv::Mat image = sequence.load_image(static_cast<std::size_t>(kfs[pos]), cv::IMREAD_GRAYSCALE);
+      std::vector<int> reference_frames;
       std::vector<std::pair<int, int>> by_distance;  // (distance in keyframes, frame)
       for (std::size_t j = 0; j < kfs.size(); ++j)
         if (j != pos) by_distance.emplace_back(std::abs(static_cast<int>(j) - static_cast<int>(pos)), kfs[j]);
       std::sort(by_distance.begin(), by_distance.end());
-      by_distance.resize(std::min<std::size_t>(by_distance.size(), static_cast<std::size_t>(options_.calibration_references)));
+      by_distance.resize(
+          std::min<std::size_t>(by_distance.size(), static_cast<std::size_t>(options_.calibration_references)));
+      for (const auto& [dist, f] : by_distance) reference_frames.push_back(f);
       std::vector<sbow::ImageFeatures> loaded;
-      for (const auto& [dist, f] : by_distance) loaded.push_back(keyframe_features(f));
+      for (int f : reference_frames) loaded.push_back(keyframe_features(f));
       std::vector<const sbow::ImageFeatures*> refs;
       for (const auto& l : loaded) refs.push_back(&l);
-      const cv::Mat image = sequence.load_image(static_cast<std::size_t>(kfs[pos]), cv::IMREAD_GRAYSCALE);
       std::optional<std::vector<imgdiff::ChangeBlob>> blobs;
-      const sbow::VerifiedDetection vd = verified_detection(image, keyframe_features(kfs[pos]), refs, true, &blobs);
-      for (const auto& f : vd.scores) {
-        bool in_blob = false;
-        if (blobs)
-          for (const auto& b : *blobs) in_blob = in_blob || b.box.contains(f.x, f.y);
-        if (!in_blob) scores.push_back(f.likelihood);
+      const imgdiff::BackgroundModel* model = held_out ? &*held_out : background_.get();
+      const sbow::VerifiedDetection vd =
+          verified_detection_with(model, image, keyframe_features(kfs[pos]), refs, true, &blobs);
+      // On a static camera the points on the frame's own moving objects (evidence at or above
+      // the blob threshold) are left out; the rest of a blob's box stays, as a query's points
+      // beside an object (its shadow, its blurred edge) count as static against the ground truth.
+      std::vector<float> on_change;
+      if (blobs) {
+        const cv::Mat ev = model->evidence(image, options_.background);
+        std::vector<cv::Point2f> at;
+        for (const auto& f : vd.scores) at.emplace_back(f.x, f.y);
+        on_change = imgdiff::sample(ev, at);
+      }
+      for (std::size_t i = 0; i < vd.scores.size(); ++i) {
+        const bool changed = !on_change.empty() && on_change[i] >= options_.background.blob_threshold;
+        if (!changed) scores.push_back(vd.scores[i].likelihood);
       }
     }
     report(progress, "calibration", count, count);
