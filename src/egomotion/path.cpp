@@ -179,7 +179,7 @@ void save_odometry(MapFileWriter& w, const std::vector<OdometryFrame>& frames) {
     b.put_f64(f.curvature_deg);
     b.put_u8(f.anomaly ? 1 : 0);
     b.put_u8(f.keyframe ? 1 : 0);
-    b.put_f64(f.ms);
+    b.put_f64(0.0);  // the frame's odometry time is not kept: two builds of one sequence give one file
   }
   w.add_section(kSection, b.take());
 }

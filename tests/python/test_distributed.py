@@ -34,20 +34,10 @@ def small_options():
     return opt
 
 
-ODOMETRY_HEADER, ODOMETRY_RECORD = 12, 135  # egomotion.odometry: u32 version, u64 frames; per frame 135 bytes
-
-
 def map_content(path):
-    """A map file's sections, byte for byte, except the one field that differs between any two
-    builds, serial ones included: the milliseconds each frame's odometry took (the last f64 of
-    each egomotion.odometry record, src/egomotion/path.cpp), set to zero here."""
-    reader = cd.MapFileReader(str(path))
-    sections = {name: bytearray(reader.read(name)) for name, _ in reader.sections()}
-    odometry = sections["egomotion.odometry"]
-    assert (len(odometry) - ODOMETRY_HEADER) % ODOMETRY_RECORD == 0
-    for end in range(ODOMETRY_HEADER + ODOMETRY_RECORD, len(odometry) + 1, ODOMETRY_RECORD):
-        odometry[end - 8:end] = bytes(8)
-    return sections
+    """A map file's bytes: builds of one route are reproducible to the byte (the map keeps no
+    timings)."""
+    return pathlib.Path(path).read_bytes()
 
 
 def timing_free(obj):
