@@ -2,6 +2,7 @@
 // changedet detect --map MAP --stream SEQ --json-lines FILE   (the online detector)
 #include <cstdint>
 #include <filesystem>
+#include <optional>
 #include <iostream>
 #include <sstream>
 
@@ -149,6 +150,7 @@ int run(const Args& a) {
   for (const char* stream_only : {"json-lines", "localize-only", "references", "no-odometry", "topic", "pose-topic"})
     if (a.has(stream_only)) throw UsageError(std::string("--") + stream_only + " needs --stream");
   std::string img_path = a.get("image");
+  std::optional<eval::Task> task_query;  // with --tasks: read as the task names it (an image, or a bag's message)
   std::vector<Box> gt_boxes;
   if (a.has("tasks")) {
     // One task of a tasks.json: its query, its exclusion, its ground-truth boxes.
@@ -161,6 +163,7 @@ int run(const Args& a) {
                        std::to_string(ts.tasks.size()) + " tasks)");
     const auto& t = ts.tasks[k];
     img_path = std::filesystem::path(a.get("tasks")).parent_path().string() + "/" + t.query;
+    task_query = t;
     if (ts.exclusion > 0) {
       opt.exclude_frame = t.query_frame;
       opt.exclusion = ts.exclusion;
@@ -169,7 +172,10 @@ int run(const Args& a) {
   } else if (!a.has("image")) {
     throw UsageError("--image IMG (or --tasks FILE --task N, or --stream SEQ) is required");
   }
-  const cv::Mat img = read_image_file(img_path, cv::IMREAD_COLOR);
+  const cv::Mat img =
+      task_query ? eval::TaskQueryReader(std::filesystem::path(a.get("tasks")).parent_path().string())
+                       .read(*task_query, cv::IMREAD_COLOR)
+                 : read_image_file(img_path, cv::IMREAD_COLOR);
   if (!gt_boxes.empty()) eval::clip_boxes(gt_boxes, img.cols, img.rows);
   const DetectionResult r = det.detect(img, opt);
 

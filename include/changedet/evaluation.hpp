@@ -4,9 +4,12 @@
 #pragma once
 
 #include <functional>
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
+
+#include <opencv2/core.hpp>
 
 #include "changedet/core.hpp"
 
@@ -14,10 +17,14 @@ namespace changedet::eval {
 
 /// One evaluation task of tasks.json (INTERFACES.md).
 struct Task {
-  std::string query;             ///< path relative to the dataset folder
+  std::string query;             ///< path relative to the dataset folder (an image, or a bag with query_stamp)
   int query_frame = 0;           ///< the query's place in time along the map sequence
   std::vector<Box> changes;      ///< ground-truth change boxes in the query image
   std::optional<Pose> query_pose;
+  /// A query inside a ROS bag (`query` names the bag): the image message on `query_topic`
+  /// ("" = the bag's only image topic) whose stamp is `query_stamp` seconds (within 1 ms).
+  std::optional<double> query_stamp;
+  std::string query_topic;
 };
 
 struct TaskSet {
@@ -30,6 +37,21 @@ struct TaskSet {
   /// (finite, x0 < x1, y0 < y1); clip them to the query image with `clip_boxes`.
   static TaskSet Read(const std::string& path);
   void write(const std::string& path) const;
+};
+
+/// Reads tasks' query images: an image file, or an image message of a bag (Task::query_stamp),
+/// each bag opened once per topic and kept. Thread-safe. IoError naming the task's query on a
+/// missing file, a missing topic or no image within 1 ms of the stamp (naming the nearest).
+class TaskQueryReader {
+ public:
+  explicit TaskQueryReader(std::string dataset_dir);
+  ~TaskQueryReader();
+  cv::Mat read(const Task& task, int imread_flags = 1) const;
+
+ private:
+  struct Bags;
+  std::string dataset_dir_;
+  std::unique_ptr<Bags> bags_;
 };
 
 /// Clips boxes to an image; boxes that end up empty are dropped. Returns how many were dropped.

@@ -2,6 +2,9 @@
 
 #include <algorithm>
 #include <cmath>
+#include <iomanip>
+#include <map>
+#include <mutex>
 #include <numeric>
 #include <utility>
 
@@ -42,6 +45,14 @@ TaskSet TaskSet::Read(const std::string& path) {
       if (t.contains("changes")) {
         for (const Json& b : t.at("changes").as_array()) task.changes.push_back(box_from_json(b, where));
       }
+      if (t.contains("query_stamp")) {
+        task.query_stamp = t.at("query_stamp").as_number();
+        CHANGEDET_IO_CHECK(std::isfinite(*task.query_stamp) && *task.query_stamp >= 0,
+                           where << ": query_stamp must be a finite time >= 0 s");
+        if (t.contains("query_topic")) task.query_topic = t.at("query_topic").as_string();
+      } else {
+        CHANGEDET_IO_CHECK(!t.contains("query_topic"), where << ": query_topic without query_stamp");
+      }
       if (t.contains("query_pose") && !t.at("query_pose").is_null()) {
         const Json& p = t.at("query_pose");
         CHANGEDET_IO_CHECK(p.is_array() && p.size() == 12, where << ": query_pose must have 12 numbers");
@@ -58,6 +69,49 @@ TaskSet TaskSet::Read(const std::string& path) {
   return ts;
 }
 
+struct TaskQueryReader::Bags {
+  std::mutex mutex;
+  std::map<std::pair<std::string, std::string>, std::shared_ptr<const Sequence>> open;  // (path, topic)
+};
+
+TaskQueryReader::TaskQueryReader(std::string dataset_dir)
+    : dataset_dir_(std::move(dataset_dir)), bags_(std::make_unique<Bags>()) {}
+TaskQueryReader::~TaskQueryReader() = default;
+
+cv::Mat TaskQueryReader::read(const Task& task, int imread_flags) const {
+  const std::string path = dataset_dir_ + "/" + task.query;
+  if (!task.query_stamp) return read_image_file(path, imread_flags);
+  std::shared_ptr<const Sequence> bag;
+  {
+    std::lock_guard<std::mutex> lock(bags_->mutex);
+    auto& slot = bags_->open[{path, task.query_topic}];
+    if (!slot) {
+      SequenceOptions so;
+      so.topic = task.query_topic;
+      so.pose_topic = "none";
+      slot = Sequence::Open(path, so);
+    }
+    bag = slot;
+  }
+  CHANGEDET_IO_CHECK(bag->size() > 0, path << ": no image messages");
+  // Frames are in stamp order: the nearest stamp by binary search.
+  std::size_t lo = 0, hi = bag->size();
+  while (hi - lo > 1) {
+    const std::size_t mid = (lo + hi) / 2;
+    (bag->frame(mid).timestamp <= *task.query_stamp ? lo : hi) = mid;
+  }
+  std::size_t best = lo;
+  if (lo + 1 < bag->size() &&
+      std::abs(bag->frame(lo + 1).timestamp - *task.query_stamp) < std::abs(bag->frame(lo).timestamp - *task.query_stamp))
+    best = lo + 1;
+  const double nearest = bag->frame(best).timestamp;
+  CHANGEDET_IO_CHECK(std::abs(nearest - *task.query_stamp) <= 1e-3,
+                     path << ": no image at stamp " << std::setprecision(17) << *task.query_stamp << " s"
+                          << (task.query_topic.empty() ? "" : " on " + task.query_topic) << " (the nearest is at "
+                          << nearest << " s)");
+  return bag->load_image(best, imread_flags);
+}
+
 void TaskSet::write(const std::string& path) const {
   Json j = Json::object();
   j["exclusion"] = exclusion;
@@ -66,6 +120,10 @@ void TaskSet::write(const std::string& path) const {
     Json o = Json::object();
     o["query"] = t.query;
     o["query_frame"] = t.query_frame;
+    if (t.query_stamp) {
+      o["query_stamp"] = *t.query_stamp;
+      if (!t.query_topic.empty()) o["query_topic"] = t.query_topic;
+    }
     Json ch = Json::array();
     for (const Box& b : t.changes) ch.push_back(Json(std::vector<double>{b.x0, b.y0, b.x1, b.y1}));
     o["changes"] = ch;

@@ -54,6 +54,10 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     fuzz::expect(a.query_pose.has_value() == b.query_pose.has_value() &&
                      (!a.query_pose || a.query_pose->to_row_major() == b.query_pose->to_row_major()),
                  "write/read changed a task's pose");
+    fuzz::expect(a.query_stamp == b.query_stamp && a.query_topic == b.query_topic,
+                 "write/read changed a task's bag stamp or topic");
+    fuzz::expect(!a.query_stamp || (std::isfinite(*a.query_stamp) && *a.query_stamp >= 0),
+                 "a task's query_stamp is not a finite time >= 0");
     std::vector<Box> clipped = a.changes;
     eval::clip_boxes(clipped, 640, 480);
     for (const Box& c : clipped)

@@ -220,6 +220,11 @@ void task_seeds(const Sequence& seq) {
     t.query_frame = 5 + 6 * i;
     t.changes = {Box(10.5, 20, 40.25, 60), Box(100, 30, 150, 90.75)};
     if (i != 1) t.query_pose = *seq.frame(t.query_frame).pose;
+    if (i == 2) {  // a query inside a bag
+      t.query = "run.bag";
+      t.query_stamp = 1634567890.125;
+      t.query_topic = "/camera/image_raw";
+    }
     ts.tasks.push_back(t);
   }
   const std::string path = (g_out / "tasks" / "written.json").string();

@@ -2,6 +2,7 @@
 python3-rosbag (bag_writer.py, independent of the C++ reader) reads back as the same images,
 and `map build` / `evaluate` on the bag give what they give on the folder."""
 import json
+import os
 import pathlib
 import shutil
 import subprocess
@@ -118,6 +119,20 @@ def evaluate_outputs(exe, runs, tmp_path):
 EVALUATE_KEYS = ("tasks", "boxes", "iair", "iair_without_motion_prior", "localization")
 
 
+def object_tasks(data, frames=(24, 36, 48)):
+    """A tasks.json beside the simulated folder (whose own has no tasks: 60 frames are too few
+    for a loop closure): the given frames as queries, every object box of the frame as a change.
+    Returns its path."""
+    objects = json.loads((data / "objects.json").read_text())["frames"]
+    images = sorted((data / "images").iterdir())
+    tasks = [{"query": f"images/{images[f].name}", "query_frame": f, "changes": [o["box"] for o in objects[f]]}
+             for f in frames]
+    assert all(t["changes"] for t in tasks)
+    path = data / "object_tasks.json"
+    path.write_text(json.dumps({"exclusion": 6, "tasks": tasks}))
+    return path
+
+
 def check_cli_topics(exe, two, tmp_path):
     """The CLI on a bag of two image topics (/camera/image_raw, /left/image_raw) of 8 frames."""
     r = run(exe, "odometry", "--sequence", two, "--json", tmp_path / "o.json")
@@ -162,9 +177,11 @@ def test_map_build_from_a_bag_equals_the_folder(town, tmp_path):
 
 def test_evaluate_on_a_bag_equals_the_folder(town, tmp_path):
     exe, data, bags = town
-    out = evaluate_outputs(exe, (("folder", ["--dataset", data]),
-                                 ("bag", ["--dataset", bags["file"], "--tasks", data / "tasks.json",
+    tasks = object_tasks(data)
+    out = evaluate_outputs(exe, (("folder", ["--dataset", data, "--tasks", tasks]),
+                                 ("bag", ["--dataset", bags["file"], "--tasks", tasks,
                                           "--topic", "/camera/image_raw/compressed"])), tmp_path)
+    assert out["folder"]["tasks"] == 3 and out["folder"]["boxes"] > 0
     for key in EVALUATE_KEYS:
         assert out["bag"][key] == out["folder"][key], key
     r = run(exe, "evaluate", "--dataset", bags["file"])
@@ -228,3 +245,47 @@ def test_detect_stream_from_a_bag_equals_the_folder(town, tmp_path):
         assert [f["likelihood"] for f in a["features"]] == [f["likelihood"] for f in b["features"]]
     r = run(exe, "detect", "--map", m, "--stream", bags["file"], "--topic", "/nope", "--json-lines", "-")
     assert r.returncode == 1 and "/nope" in r.stderr
+
+
+def test_tasks_name_queries_by_bag_topic_and_stamp(town, tmp_path):
+    """A tasks.json whose queries are image messages of a bag (query = the bag, query_topic,
+    query_stamp) evaluates as the tasks naming the same images as files."""
+    exe, data, bags = town
+    by_file = object_tasks(data)
+    tasks = json.loads(by_file.read_text())
+    topic = "/camera/image_raw/compressed"
+    rel = os.path.relpath(bags["file"], data)
+    for t in tasks["tasks"]:
+        frame = int(pathlib.Path(t["query"]).stem)  # the bag's header stamps are the frame numbers
+        t.update(query=rel, query_topic=topic, query_stamp=float(frame))
+    by_stamp = data / "tasks_by_stamp.json"
+    by_stamp.write_text(json.dumps(tasks))
+    out = evaluate_outputs(exe, (("files", ["--dataset", data, "--tasks", by_file]),
+                                 ("stamps", ["--dataset", data, "--tasks", by_stamp])), tmp_path)
+    assert out["files"]["tasks"] == 3 and out["files"]["boxes"] > 0
+    for key in EVALUATE_KEYS:
+        assert out["stamps"][key] == out["files"][key], key
+    # detect --tasks reads the task's query the same way.
+    m = tmp_path / "town.map"
+    assert run(exe, "map", "build", "--sequence", data, "--out", m).returncode == 0
+    det = {}
+    for name, f in (("files", by_file), ("stamps", by_stamp)):
+        r = run(exe, "detect", "--map", m, "--tasks", f, "--task", 1, "--json", tmp_path / f"{name}.json")
+        assert r.returncode == 0, r.stderr
+        det[name] = json.loads((tmp_path / f"{name}.json").read_text())
+    assert det["stamps"]["features"] == det["files"]["features"]
+    # A stamp with no image within 1 ms, and a topic the bag does not have: one error line, exit 1.
+    for change, words in (({"query_stamp": 36.5}, ["no image at stamp 36.5 s", topic, "nearest is at 36 s"]),
+                          ({"query_topic": "/nope"}, ["/nope"])):
+        bad = json.loads(by_stamp.read_text())
+        bad["tasks"][1].update(change)
+        (tmp_path / "bad.json").write_text(json.dumps(bad))
+        r = run(exe, "evaluate", "--dataset", data, "--tasks", tmp_path / "bad.json", "--max-tasks", "3")
+        errors = [line for line in r.stderr.splitlines() if "error:" in line]  # (the other line: a warning)
+        assert r.returncode == 1 and len(errors) == 1 and all(w in errors[0] for w in words), r.stderr
+    # query_topic alone (without query_stamp) is a file error.
+    bad = json.loads(by_file.read_text())
+    bad["tasks"][0]["query_topic"] = topic
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    r = run(exe, "evaluate", "--dataset", data, "--tasks", tmp_path / "bad.json")
+    assert r.returncode == 1 and "query_topic without query_stamp" in r.stderr

@@ -434,12 +434,12 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
   }
   std::atomic<std::size_t> done{0};
   std::mutex progress_mutex;
+  const eval::TaskQueryReader query_reader(dataset_dir);
   eval_detail::parallel_for_each_index(n, [&](std::size_t ti) {
     const eval::Task& task = tasks.tasks[ti];
-    const std::string qpath = dataset_dir + "/" + task.query;
     cv::Mat img;
     try {
-      img = read_image_file(qpath, cv::IMREAD_COLOR);
+      img = query_reader.read(task, cv::IMREAD_COLOR);
     } catch (const IoError& e) {
       throw IoError(std::string(e.what()) + " (the query image of task " + std::to_string(ti) + ")");
     }
