@@ -97,6 +97,34 @@ TEST_CASE("tasks.json reads, validates and round-trips", "[evaluation]") {
   REQUIRE_THROWS_WITH(TaskSet::Read(dir + "/bad3.json"), Catch::Contains("query_frame"));
 }
 
+TEST_CASE("tasks.json may name a query by bag topic and stamp", "[evaluation]") {
+  const std::string dir = test::temp_dir("tasks_stamp");
+  std::ofstream(dir + "/tasks.json") << R"({"exclusion": 0, "tasks": [
+    {"query": "run.bag", "query_frame": 12, "query_stamp": 1634567890.125, "query_topic": "/cam/image_raw"},
+    {"query": "run.bag", "query_frame": 13, "query_stamp": 7},
+    {"query": "images/a.png", "query_frame": 14}]})";
+  const TaskSet ts = TaskSet::Read(dir + "/tasks.json");
+  REQUIRE(ts.tasks[0].query_stamp == 1634567890.125);
+  REQUIRE(ts.tasks[0].query_topic == "/cam/image_raw");
+  REQUIRE(ts.tasks[1].query_stamp == 7.0);
+  REQUIRE(ts.tasks[1].query_topic.empty());
+  REQUIRE(!ts.tasks[2].query_stamp);
+  ts.write(dir + "/again.json");
+  const TaskSet back = TaskSet::Read(dir + "/again.json");
+  for (std::size_t i = 0; i < 3; ++i) {
+    REQUIRE(back.tasks[i].query_stamp == ts.tasks[i].query_stamp);
+    REQUIRE(back.tasks[i].query_topic == ts.tasks[i].query_topic);
+  }
+  std::ofstream(dir + "/bad1.json") << R"({"tasks": [{"query": "a.bag", "query_frame": 1, "query_stamp": -1}]})";
+  REQUIRE_THROWS_WITH(TaskSet::Read(dir + "/bad1.json"), Catch::Contains("task 0") && Catch::Contains("query_stamp"));
+  std::ofstream(dir + "/bad2.json") << R"({"tasks": [{"query": "a.png", "query_frame": 1, "query_topic": "/x"}]})";
+  REQUIRE_THROWS_WITH(TaskSet::Read(dir + "/bad2.json"), Catch::Contains("query_topic without query_stamp"));
+  // A file query reads as before; a missing bag is an IoError naming it.
+  const TaskQueryReader reader(dir);
+  REQUIRE_THROWS_WITH(reader.read(ts.tasks[0]), Catch::Contains("run.bag"));
+  REQUIRE_THROWS_WITH(reader.read(ts.tasks[2]), Catch::Contains("a.png"));
+}
+
 TEST_CASE("TaskSet::write keeps boxes and poses exact (fuzz finding)", "[evaluation]") {
   // Found by fuzz_tasks: with 9 written digits, a box [1.0000000001, 0, 1.0000000002, 1]
   // came back empty (rejected) and pose entries came back rounded.

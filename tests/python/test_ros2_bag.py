@@ -15,7 +15,7 @@ import changedet as cd
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import ros2_writer  # noqa: E402
 from test_bag import (EVALUATE_KEYS, check_cli_topics, check_frames_like_the_folder, compare_maps,  # noqa: E402
-                      evaluate_outputs, run, simulate_town)
+                      evaluate_outputs, object_tasks, run, simulate_town)
 
 FIXTURES = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "ros2"
 
@@ -66,11 +66,13 @@ def test_map_build_from_a_ros2_bag_equals_the_folder(town, tmp_path):
 
 def test_evaluate_on_a_ros2_bag_equals_the_folder(town, tmp_path):
     exe, data, bags = town
-    out = evaluate_outputs(exe, (("folder", ["--dataset", data]),
-                                 ("mcap", ["--dataset", bags["mcap"], "--tasks", data / "tasks.json",
+    tasks = object_tasks(data)
+    out = evaluate_outputs(exe, (("folder", ["--dataset", data, "--tasks", tasks]),
+                                 ("mcap", ["--dataset", bags["mcap"], "--tasks", tasks,
                                            "--topic", "/camera/image_raw/compressed"]),
-                                 ("db3", ["--dataset", bags["folder_db3"], "--tasks", data / "tasks.json"])),
+                                 ("db3", ["--dataset", bags["folder_db3"], "--tasks", tasks])),
                            tmp_path)
+    assert out["folder"]["tasks"] == 3 and out["folder"]["boxes"] > 0
     for name in ("mcap", "db3"):
         for key in EVALUATE_KEYS:
             assert out[name][key] == out["folder"][key], (name, key)
