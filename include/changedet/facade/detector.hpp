@@ -861,20 +861,22 @@ class ChangeDetector {
   std::shared_ptr<const sbow::ScoreCalibration> calibration_;
 
   // verified_detection with the given background model (null: none); calibrate passes each
-  // keyframe the model of the other frames.
+  // keyframe the model of the other frames. `point_evidence` (when given) receives the
+  // background evidence at each scored point (left empty without a model).
   sbow::VerifiedDetection verified_detection_with(const imgdiff::BackgroundModel* background, const cv::Mat& image,
                                                   const sbow::ImageFeatures& query,
                                                   const std::vector<const sbow::ImageFeatures*>& refs,
                                                   bool use_motion_prior,
-                                                  std::optional<std::vector<imgdiff::ChangeBlob>>* blobs) const {
+                                                  std::optional<std::vector<imgdiff::ChangeBlob>>* blobs,
+                                                  std::vector<float>* point_evidence = nullptr) const {
     sbow::ScorerOptions so = options_.scorer;
     so.use_motion_prior = so.use_motion_prior && use_motion_prior && prior_ != nullptr;
     if (blobs) blobs->reset();
+    if (point_evidence) point_evidence->clear();
     if (!background || !options_.background.enabled || refs.empty())
       return sbow::detect_verified(image, query, refs, *extractor_, so.use_motion_prior ? prior_.get() : nullptr, so,
                                    options_.verified);
     const cv::Mat evidence = background->evidence(image, options_.background);
-
     std::vector<imgdiff::ChangeBlob> found =
         imgdiff::change_blobs(evidence, options_.background.blob_threshold, options_.background.blob_min_area);
     const std::vector<Keypoint> peaks = facade_detail::blob_peak_keypoints(found, image.size());
@@ -888,6 +890,7 @@ class ChangeDetector {
     for (std::size_t i = 0; i < vd.scores.size(); ++i)
       vd.scores[i].likelihood += static_cast<float>(options_.background.weight * e[i]);
     if (blobs) *blobs = std::move(found);
+    if (point_evidence) *point_evidence = e;
     return vd;
   }
 
@@ -921,36 +924,25 @@ class ChangeDetector {
           held_out = imgdiff::BackgroundModel::Create(others, options_.background);
       }
       const cv::Mat image = sequence.load_image(static_cast<std::size_t>(kfs[pos]), cv::IMREAD_GRAYSCALE);
-      std::vector<int> reference_frames;
       std::vector<std::pair<int, int>> by_distance;  // (distance in keyframes, frame)
       for (std::size_t j = 0; j < kfs.size(); ++j)
         if (j != pos) by_distance.emplace_back(std::abs(static_cast<int>(j) - static_cast<int>(pos)), kfs[j]);
       std::sort(by_distance.begin(), by_distance.end());
       by_distance.resize(
           std::min<std::size_t>(by_distance.size(), static_cast<std::size_t>(options_.calibration_references)));
-      for (const auto& [dist, f] : by_distance) reference_frames.push_back(f);
       std::vector<sbow::ImageFeatures> loaded;
-      for (int f : reference_frames) loaded.push_back(keyframe_features(f));
+      for (const auto& [dist, f] : by_distance) loaded.push_back(keyframe_features(f));
       std::vector<const sbow::ImageFeatures*> refs;
       for (const auto& l : loaded) refs.push_back(&l);
-      std::optional<std::vector<imgdiff::ChangeBlob>> blobs;
-      const imgdiff::BackgroundModel* model = held_out ? &*held_out : background_.get();
-      const sbow::VerifiedDetection vd =
-          verified_detection_with(model, image, keyframe_features(kfs[pos]), refs, true, &blobs);
+      std::vector<float> evidence;
+      const sbow::VerifiedDetection vd = verified_detection_with(held_out ? &*held_out : background_.get(), image,
+                                                                 keyframe_features(kfs[pos]), refs, true, nullptr,
+                                                                 &evidence);
       // On a static camera the points on the frame's own moving objects (evidence at or above
       // the blob threshold) are left out; the rest of a blob's box stays, as a query's points
       // beside an object (its shadow, its blurred edge) count as static against the ground truth.
-      std::vector<float> on_change;
-      if (blobs) {
-        const cv::Mat ev = model->evidence(image, options_.background);
-        std::vector<cv::Point2f> at;
-        for (const auto& f : vd.scores) at.emplace_back(f.x, f.y);
-        on_change = imgdiff::sample(ev, at);
-      }
-      for (std::size_t i = 0; i < vd.scores.size(); ++i) {
-        const bool changed = !on_change.empty() && on_change[i] >= options_.background.blob_threshold;
-        if (!changed) scores.push_back(vd.scores[i].likelihood);
-      }
+      for (std::size_t i = 0; i < vd.scores.size(); ++i)
+        if (evidence.empty() || evidence[i] < options_.background.blob_threshold) scores.push_back(vd.scores[i].likelihood);
     }
     report(progress, "calibration", count, count);
     if (scores.size() < 100) return nullptr;
