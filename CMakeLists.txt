@@ -21,6 +21,12 @@ set(CHANGEDET_SANITIZE "" CACHE STRING "Sanitizers, e.g. address,undefined or th
 # the tree is then built with coverage instrumentation, ASan and UBSan.
 option(CHANGEDET_BUILD_FUZZERS "Build the libFuzzer targets (clang)" OFF)
 
+# Debian's interpreter (the one with numpy, rosbag, sqlite3): the Python package, and the C++
+# tests that write fixtures with tests/python/*_writer.py in every tree (also without Python).
+if(NOT PYTHON_EXECUTABLE AND EXISTS /usr/bin/python3)
+  set(PYTHON_EXECUTABLE /usr/bin/python3 CACHE FILEPATH "Python interpreter")
+endif()
+
 list(APPEND CMAKE_MODULE_PATH ${PROJECT_SOURCE_DIR}/cmake)
 include(GNUInstallDirs)
 include(ChangedetHelpers)

@@ -1,8 +1,5 @@
 # The Python package `changedet`: a pybind11 extension `_changedet` (one bind_*.cpp per
 # component, registered at static-init time) plus the pure-Python files of changedet/.
-if(NOT PYTHON_EXECUTABLE AND EXISTS /usr/bin/python3)
-  set(PYTHON_EXECUTABLE /usr/bin/python3 CACHE FILEPATH "Python interpreter")
-endif()
 find_package(pybind11 CONFIG REQUIRED)
 
 file(GLOB bind_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
