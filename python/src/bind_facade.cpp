@@ -49,6 +49,8 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def_readwrite("calibration_references", &ChangeDetectorOptions::calibration_references,
                      "each against this many nearest other keyframes")
       .def_readwrite("learn_motion_prior", &ChangeDetectorOptions::learn_motion_prior)
+      .def_readwrite("concurrent_stages", &ChangeDetectorOptions::concurrent_stages,
+                     "detect: localize while extracting; build_map: BoLCF index beside the odometry (same results)")
       .def_readwrite("focal_guess", &ChangeDetectorOptions::focal_guess)
       .def_readwrite("unreadable_frames", &ChangeDetectorOptions::unreadable_frames,
                      "UnreadableFrames.FAIL (default) or SKIP: what build_map does with an unreadable image")

@@ -377,3 +377,66 @@ TEST_CASE("nearest_keyframe and nearest_keyframes: nearest by view index, the ea
   REQUIRE(ChangeDetector::nearest_keyframes({{6, 0}, {14, 0}, {4, 0}, {26, 0}}, kf) == std::vector<int>{10, 0, 20});
   REQUIRE(ChangeDetector::nearest_keyframes({{6, 0}}, {}).empty());
 }
+
+TEST_CASE("concurrent_stages: the same map and the same detections as one stage after another", "[facade][sim]") {
+  const Dataset& d = dataset();
+  const auto seq = Sequence::Open(d.dir);
+  ChangeDetectorOptions one_by_one = small_options();
+  one_by_one.concurrent_stages = false;
+  ChangeDetectorOptions concurrent = small_options();
+  concurrent.concurrent_stages = true;
+  const std::string dir = test::temp_dir("facade_concurrent_stages");
+  const auto file_bytes = [](const std::string& path) {
+    std::ifstream in(path, std::ios::binary);
+    return std::string(std::istreambuf_iterator<char>(in), {});
+  };
+
+  SECTION("build_map writes the same file, and its progress reports come in the same order") {
+    std::vector<std::string> stages_a, stages_b;
+    const auto recorder = [](std::vector<std::string>& stages) {
+      return [&stages](const std::string& stage, std::size_t, std::size_t) {
+        if (stages.empty() || stages.back() != stage) stages.push_back(stage);
+      };
+    };
+    ChangeDetector a(one_by_one), b(concurrent);
+    a.build_map(*seq, recorder(stages_a));
+    b.build_map(*seq, recorder(stages_b));
+    a.save(dir + "/a.map");
+    b.save(dir + "/b.map");
+    REQUIRE(stages_a == stages_b);
+    REQUIRE(file_bytes(dir + "/a.map") == file_bytes(dir + "/b.map"));
+  }
+
+  SECTION("detect gives the same localization, scores and regions") {
+    ChangeDetector det = ChangeDetector::load(test::facade_map_path());
+    const eval::TaskSet tasks = eval::TaskSet::Read(d.dir + "/tasks.json");
+    for (std::size_t t = 0; t < std::min<std::size_t>(3, tasks.tasks.size()); ++t) {
+      const cv::Mat img = cv::imread(d.dir + "/" + tasks.tasks[t].query);
+      det.mutable_options().concurrent_stages = false;
+      const DetectionResult a = det.detect(img);
+      det.mutable_options().concurrent_stages = true;
+      const DetectionResult b = det.detect(img);
+      REQUIRE(a.references == b.references);
+      REQUIRE(a.localization.size() == b.localization.size());
+      for (std::size_t i = 0; i < a.localization.size(); ++i) REQUIRE(a.localization[i].distance == b.localization[i].distance);
+      REQUIRE(a.features.size() == b.features.size());
+      for (std::size_t i = 0; i < a.features.size(); ++i) REQUIRE(a.features[i].likelihood == b.features[i].likelihood);
+      REQUIRE(a.regions.size() == b.regions.size());
+      REQUIRE(b.ms.at("total") <= b.ms.at("localize") + b.ms.at("extract") + b.ms.at("score") + 1e-6);
+    }
+  }
+
+  SECTION("a callback that throws in the BoLCF stage stops the build with its exception and leaves no map") {
+    ChangeDetector det(concurrent);
+    const auto cancel = [](const std::string& stage, std::size_t done, std::size_t) {
+      if (stage == "localization index" && done == 5) throw std::runtime_error("cancelled at frame 5");
+    };
+    REQUIRE_THROWS_WITH(det.build_map(*seq, cancel), "cancelled at frame 5");
+    REQUIRE_FALSE(det.has_map());
+    const auto cancel_odometry = [](const std::string& stage, std::size_t done, std::size_t) {
+      if (stage == "odometry" && done == 5) throw std::runtime_error("cancelled odometry");
+    };
+    REQUIRE_THROWS_WITH(det.build_map(*seq, cancel_odometry), "cancelled odometry");
+    REQUIRE_FALSE(det.has_map());
+  }
+}

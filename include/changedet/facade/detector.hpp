@@ -7,6 +7,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <exception>
+#include <future>
 #include <mutex>
 #include <chrono>
 #include <cmath>
@@ -15,6 +16,8 @@
 #include <memory>
 #include <optional>
 #include <set>
+#include <thread>
+#include <tuple>
 #include <sstream>
 #include <string>
 #include <type_traits>
@@ -36,6 +39,26 @@
 
 namespace changedet {
 
+
+namespace facade_detail {
+/// Counts the detects in flight in this process while it lives: a detect alone() may spread
+/// its stages over the cores; with others in flight the cores are busy already.
+class InFlightQuery {
+ public:
+  InFlightQuery() : before_(count().fetch_add(1)) {}
+  ~InFlightQuery() { count().fetch_sub(1); }
+  InFlightQuery(const InFlightQuery&) = delete;
+  InFlightQuery& operator=(const InFlightQuery&) = delete;
+  bool alone() const { return before_ == 0; }
+
+ private:
+  static std::atomic<int>& count() {
+    static std::atomic<int> n{0};
+    return n;
+  }
+  int before_;
+};
+}  // namespace facade_detail
 
 /// Milliseconds per stage: lap() returns the time since the last lap (or construction).
 struct StageTimer {
@@ -154,46 +177,100 @@ class ChangeDetector {
       }
     } no_map_on_throw{this};
 
-    // 1. Ego-motion.
-    report(progress, "odometry", 0, sequence.size());
-    Timer t;
-    const cv::Mat first = sequence.load_image(0, cv::IMREAD_GRAYSCALE);
-    image_size_ = first.size();
-    VisualOdometry vo(camera_for(sequence, first, &st.intrinsics_guessed), options_.egomotion);
-    const std::vector<OdometryFrame> odo =
-        vo.run(sequence, 0, 0, [&](std::size_t done, std::size_t n) { report(progress, "odometry", done, n); });
-    st.ms["odometry"] = t.lap();
-    odometry_.clear();
-    append_frames(sequence, 0, odo, st);
-
-    // 2. Motion prior from the tracks (skipping anomaly ego-motion frames).
-    if (options_.learn_motion_prior && !prior_given_) {
-      std::vector<bool> anomaly;
-      for (const auto& f : frames_) anomaly.push_back(f.anomaly);
-      std::vector<Pose> poses;
-      if (sequence.has_poses())
-        for (const auto& f : frames_) poses.push_back(*f.pose);
-      MotionPriorLearner learner(options_.motion_prior);
-      learner.add_tracks(vo.tracker().tracks(), anomaly, image_size_.width, poses);
-      if (!learner.features().empty()) {
-        prior_ = std::make_shared<MotionVocabulary>(
-            learner.learn([&](std::size_t done, std::size_t n) { report(progress, "motion prior", done, n); }));
-      } else {
-        prior_.reset();
+    // Stage 3 (BoLCF) reads every image itself and needs nothing of stages 1-2: with
+    // concurrent_stages it runs on a second thread beside them (not on a video, whose frames
+    // are read in order). Its reports are held until stages 1-2 are done and then given in
+    // order, so the callback sees the stages one after another as before and is never called
+    // from two threads at once. A stage that fails stops the other at its next report.
+    const bool concurrent = options_.concurrent_stages && std::thread::hardware_concurrency() >= 2 &&
+                            sequence.kind() != "video";
+    struct OtherStageFailed {};
+    std::atomic<bool> stage_failed{false};
+    std::mutex held_mutex;
+    std::vector<std::tuple<std::string, std::size_t, std::size_t>> held_reports;
+    bool reports_live = !concurrent;
+    const Progress main_progress = !concurrent ? progress : Progress([&](const std::string& stage, std::size_t done, std::size_t n) {
+      if (stage_failed) throw OtherStageFailed{};
+      report(progress, stage, done, n);
+    });
+    const Progress bolcf_progress = !concurrent ? progress : Progress([&](const std::string& stage, std::size_t done, std::size_t n) {
+      if (stage_failed) throw OtherStageFailed{};
+      std::lock_guard<std::mutex> lock(held_mutex);
+      if (!reports_live) held_reports.emplace_back(stage, done, n);
+      else report(progress, stage, done, n);
+    });
+    BolcfBuildStats bstats;
+    std::shared_ptr<BolcfLocalizer> localizer;
+    double bolcf_ms = 0;
+    const auto build_bolcf = [&] {
+      Timer tb;
+      try {
+        localizer = std::make_shared<BolcfLocalizer>(
+            BolcfLocalizer::build(sequence, options_.bolcf, vocabulary_, &bstats, bolcf_progress));
+      } catch (...) {
+        stage_failed = true;
+        throw;
       }
-      st.motion_prior = learner.stats();
-      st.ms["motion_prior"] = t.lap();
+      bolcf_ms = tb.lap();
+    };
+    std::future<void> bolcf_built;
+    if (concurrent) bolcf_built = std::async(std::launch::async, build_bolcf);
+    Timer t;
+    try {
+      // 1. Ego-motion.
+      report(main_progress, "odometry", 0, sequence.size());
+      const cv::Mat first = sequence.load_image(0, cv::IMREAD_GRAYSCALE);
+      image_size_ = first.size();
+      VisualOdometry vo(camera_for(sequence, first, &st.intrinsics_guessed), options_.egomotion);
+      const std::vector<OdometryFrame> odo = vo.run(
+          sequence, 0, 0, [&](std::size_t done, std::size_t n) { report(main_progress, "odometry", done, n); });
+      st.ms["odometry"] = t.lap();
+      odometry_.clear();
+      append_frames(sequence, 0, odo, st);
+
+      // 2. Motion prior from the tracks (skipping anomaly ego-motion frames).
+      if (options_.learn_motion_prior && !prior_given_) {
+        std::vector<bool> anomaly;
+        for (const auto& f : frames_) anomaly.push_back(f.anomaly);
+        std::vector<Pose> poses;
+        if (sequence.has_poses())
+          for (const auto& f : frames_) poses.push_back(*f.pose);
+        MotionPriorLearner learner(options_.motion_prior);
+        learner.add_tracks(vo.tracker().tracks(), anomaly, image_size_.width, poses);
+        if (!learner.features().empty()) {
+          prior_ = std::make_shared<MotionVocabulary>(learner.learn(
+              [&](std::size_t done, std::size_t n) { report(main_progress, "motion prior", done, n); }));
+        } else {
+          prior_.reset();
+        }
+        st.motion_prior = learner.stats();
+        st.ms["motion_prior"] = t.lap();
+      }
+      if (concurrent) {
+        std::lock_guard<std::mutex> lock(held_mutex);
+        for (const auto& [stage, done, n] : held_reports) report(progress, stage, done, n);
+        held_reports.clear();
+        reports_live = true;
+      }
+    } catch (const OtherStageFailed&) {
+      bolcf_built.get();  // rethrows the BoLCF stage's exception
+      throw;
+    } catch (...) {
+      stage_failed = true;
+      if (bolcf_built.valid()) bolcf_built.wait();
+      throw;
     }
     st.motion_words = prior_ ? prior_->size() : 0;
 
     // 3. BoLCF vocabulary and index.
-    BolcfBuildStats bstats;
-    localizer_ = std::make_shared<BolcfLocalizer>(
-        BolcfLocalizer::build(sequence, options_.bolcf, vocabulary_, &bstats, progress));
+    if (concurrent) bolcf_built.get();
+    else build_bolcf();
+    localizer_ = std::move(localizer);
     vocabulary_ = localizer_->index().vocabulary_ptr();
     st.vocabulary_words = bstats.words;
     st.vocabulary_trained_on_map = bstats.trained_on_map;
-    st.ms["bolcf"] = t.lap();
+    st.ms["bolcf"] = bolcf_ms;
+    t.lap();
 
     // 4. SBoW features of keyframes.
     projection_ = sbow::RandomProjection(options_.bits, options_.projection_seed);
@@ -319,14 +396,41 @@ class ChangeDetector {
     require_map("detect");
     check_query_image(image);
     check_top_r(options.top_r, "DetectOptions.top_r");
-    Timer t;
     const cv::Mat work = to_map_size(image);
-    std::vector<QueryResult> localization = localize(work, 0, options);
-    const double localize_ms = t.lap();
-    DetectionResult r = detect_with_references(image, references_for(localization, options), options, work);
+    std::vector<QueryResult> localization;
+    double localize_ms = 0;
+    const auto run_localize = [&] {
+      Timer t;
+      localization = localize(work, 0, options);
+      localize_ms = t.lap();
+    };
+    DetectionResult r;
+    facade_detail::InFlightQuery in_flight;
+    if (options_.concurrent_stages && in_flight.alone() && std::thread::hardware_concurrency() >= 2) {
+      // BoLCF localization and the SBoW extraction need only the image: one on a second
+      // thread while this one extracts (each uses little of the other core on its own).
+      std::future<void> localized = std::async(std::launch::async, run_localize);
+      Timer t;
+      std::optional<sbow::ImageFeatures> query;
+      try {
+        query = extractor_->extract(work);
+      } catch (...) {
+        localized.wait();
+        throw;
+      }
+      const double extract_ms = t.lap();
+      localized.get();
+      r = score_query(image, work, std::move(*query), references_for(localization, options), options);
+      r.ms["extract"] = extract_ms;
+      // Wall time: the two stages overlapped.
+      r.ms["total"] = std::max(localize_ms, extract_ms) + r.ms["score"];
+    } else {
+      run_localize();
+      r = detect_with_references(image, references_for(localization, options), options, work);
+      r.ms["total"] += localize_ms;
+    }
     r.localization = std::move(localization);
     r.ms["localize"] = localize_ms;
-    r.ms["total"] += localize_ms;
     return r;
   }
 
@@ -340,35 +444,13 @@ class ChangeDetector {
     for (int f : references)
       CHANGEDET_CHECK(f >= 0 && f < static_cast<int>(frames_.size()) && frames_[f].keyframe,
                       "detect_with_references: frame " << f << " is not a keyframe of this map");
-    DetectionResult r;
-    r.image_size = image.size();
-    r.scorer = options.scorer.value_or(options_.scorer_kind);
-    r.references = references;
     Timer t;
     const cv::Mat work = work_image.empty() ? to_map_size(image) : work_image;
-    r.ms["localize"] = 0;
     sbow::ImageFeatures query = extractor_->extract(work);
-    r.ms["extract"] = t.lap();
-    std::vector<sbow::ImageFeatures> loaded;
-    for (int f : r.references) loaded.push_back(keyframe_features(f));
-    std::vector<const sbow::ImageFeatures*> refs;
-    for (const auto& l : loaded) refs.push_back(&l);
-    // The verified scorer also looks where the references expect structure (probe points);
-    // the paper's scorers keep SPEC.md's points.
-    std::optional<std::vector<imgdiff::ChangeBlob>> blobs;
-    if (r.scorer == Scorer::Verified) {
-      sbow::VerifiedDetection vd = verified_detection(work, query, refs, options.use_motion_prior, &blobs);
-      r.features = std::move(vd.scores);
-      r.verified_stats = vd.stats;
-    } else {
-      r.features = score_features(query, refs, r.scorer, options.use_motion_prior, &r.score_stats, &r.verified_stats);
-    }
-    if (r.scorer == Scorer::Verified) r.false_alarm = false_alarms(r.features);
-    r.regions = rank_regions(r.features, r.scorer, !refs.empty(), blobs ? &*blobs : nullptr);
-    set_region_false_alarms(r.regions, r.false_alarm);
-    to_query_pixels(image.size(), r.features, r.regions);
-    r.ms["score"] = t.lap();
-    r.ms["total"] = r.ms["extract"] + r.ms["score"];
+    const double extract_ms = t.lap();
+    DetectionResult r = score_query(image, work, std::move(query), references, options);
+    r.ms["extract"] = extract_ms;
+    r.ms["total"] = extract_ms + r.ms["score"];
     return r;
   }
 
@@ -730,6 +812,38 @@ class ChangeDetector {
   }
 
  private:
+  /// detect's scoring stage: the extracted `query` (of `work`, the image at the map's size)
+  /// against the reference keyframes; ms holds "score" (and "localize" 0).
+  DetectionResult score_query(const cv::Mat& image, const cv::Mat& work, sbow::ImageFeatures query,
+                              const std::vector<int>& references, const DetectOptions& options) const {
+    DetectionResult r;
+    r.image_size = image.size();
+    r.scorer = options.scorer.value_or(options_.scorer_kind);
+    r.references = references;
+    Timer t;
+    r.ms["localize"] = 0;
+    std::vector<sbow::ImageFeatures> loaded;
+    for (int f : r.references) loaded.push_back(keyframe_features(f));
+    std::vector<const sbow::ImageFeatures*> refs;
+    for (const auto& l : loaded) refs.push_back(&l);
+    // The verified scorer also looks where the references expect structure (probe points);
+    // the paper's scorers keep SPEC.md's points.
+    std::optional<std::vector<imgdiff::ChangeBlob>> blobs;
+    if (r.scorer == Scorer::Verified) {
+      sbow::VerifiedDetection vd = verified_detection(work, query, refs, options.use_motion_prior, &blobs);
+      r.features = std::move(vd.scores);
+      r.verified_stats = vd.stats;
+    } else {
+      r.features = score_features(query, refs, r.scorer, options.use_motion_prior, &r.score_stats, &r.verified_stats);
+    }
+    if (r.scorer == Scorer::Verified) r.false_alarm = false_alarms(r.features);
+    r.regions = rank_regions(r.features, r.scorer, !refs.empty(), blobs ? &*blobs : nullptr);
+    set_region_false_alarms(r.regions, r.false_alarm);
+    to_query_pixels(image.size(), r.features, r.regions);
+    r.ms["score"] = t.lap();
+    return r;
+  }
+
   using Timer = StageTimer;
 
   static void report(const Progress& p, const std::string& stage, std::size_t done, std::size_t total) {

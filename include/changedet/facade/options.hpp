@@ -86,6 +86,13 @@ struct ChangeDetectorOptions {
   /// build_map with a frame whose image is missing or undecodable: Fail (an IoError naming
   /// the file) or Skip (the map is built from the readable frames; MapBuildStats lists the others).
   UnreadableFrames unreadable_frames = UnreadableFrames::Fail;
+  /// Independent stages at once on two threads: detect localizes while it extracts the
+  /// query's SBoW features, and build_map indexes the frames for BoLCF while the odometry
+  /// runs (when the vocabulary is given). Only with 2+ hardware threads, and a detect runs
+  /// its stages one after another while another detect of the process is in flight (the
+  /// cores are then busy already). false: one stage after another (the bench baseline).
+  /// Results are the same either way.
+  bool concurrent_stages = true;
 
   void check() const {
     egomotion.check();
@@ -136,7 +143,7 @@ struct ChangeDetectorOptions {
 /// reader use): R, K, B, Tm (0 = calibrated), Tm_false_alarm, motion_all_offsets (0/1), Tc, L, N,
 /// rounds, words, vocab, keyframe_step, keyframe_mode
 /// ("every_n" | "track_survival"), motion_prior (0/1), skip_prior_on_anomaly_keyframes (0/1),
-/// projection_seed, bolcf_image_width, unreadable_frames ("fail" | "skip"), scorer
+/// projection_seed, bolcf_image_width, unreadable_frames ("fail" | "skip"), concurrent_stages (0/1), scorer
 /// (verified | default | paper | paper_noprior | random), the verified scorer's
 /// verified_<field> (ratio, max_match_bits, min_inliers, epipolar, flow_neighbours,
 /// search_radius, max_search_radius, scale_tolerance, support_radius, support_neighbours,
@@ -235,6 +242,7 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
   else if (key == "background_shadow_max_ratio") o.background.shadow_max_ratio = number();
   else if (key == "background_shadow_correlation") o.background.shadow_correlation = number();
   else if (key == "background_shadow_weight") o.background.shadow_weight = number();
+  else if (key == "concurrent_stages") o.concurrent_stages = flag();
   else if (key == "motion_prior") o.learn_motion_prior = o.scorer.use_motion_prior = flag();
   else if (key == "skip_prior_on_anomaly_keyframes") o.scorer.skip_prior_on_anomaly_keyframes = flag();
   else if (key == "keyframe_mode") {
