@@ -60,6 +60,34 @@ class InFlightQuery {
 };
 }  // namespace facade_detail
 
+namespace facade_detail {
+/// Runs `work` on a new thread inside a one-stripe cv::parallel_for_, and returns once it has
+/// started there. OpenCV runs every parallel_for_ of the process that starts while another is
+/// running serially in its caller: so `work` and whatever the calling thread does meanwhile
+/// take one core each. (Two threads calling OpenCV's pool at once measured 1.4-4.6x slower
+/// per stage than one after another: its workers wait actively for work.) The future
+/// holds work's exception.
+inline std::future<void> start_single_threaded(std::function<void()> work) {
+  auto started = std::make_shared<std::promise<void>>();
+  std::future<void> running = started->get_future();
+  std::future<void> done = std::async(std::launch::async, [work = std::move(work), started] {
+    bool signalled = false;
+    try {
+      cv::parallel_for_(cv::Range(0, 1), [&](const cv::Range&) {
+        started->set_value();
+        signalled = true;
+        work();
+      });
+    } catch (...) {
+      if (!signalled) started->set_value();
+      throw;
+    }
+  });
+  running.wait();
+  return done;
+}
+}  // namespace facade_detail
+
 /// Milliseconds per stage: lap() returns the time since the last lap (or construction).
 struct StageTimer {
   std::chrono::steady_clock::time_point t0 = std::chrono::steady_clock::now();
@@ -179,26 +207,34 @@ class ChangeDetector {
 
     // Stage 3 (BoLCF) reads every image itself and needs nothing of stages 1-2: with
     // concurrent_stages it runs on a second thread beside them (not on a video, whose frames
-    // are read in order). Its reports are held until stages 1-2 are done and then given in
-    // order, so the callback sees the stages one after another as before and is never called
-    // from two threads at once. A stage that fails stops the other at its next report.
+    // are read in order). Its reports are queued and given to the callback by this thread:
+    // after stages 1-2, and then while it waits for stage 3. So the callback sees the stages
+    // one after another as before, always on the calling thread (where Python sees Ctrl-C),
+    // never on two threads at once; a stage that fails stops the other at its next report.
     const bool concurrent = options_.concurrent_stages && std::thread::hardware_concurrency() >= 2 &&
                             sequence.kind() != "video";
     struct OtherStageFailed {};
     std::atomic<bool> stage_failed{false};
-    std::mutex held_mutex;
-    std::vector<std::tuple<std::string, std::size_t, std::size_t>> held_reports;
-    bool reports_live = !concurrent;
+    std::mutex queued_mutex;
+    std::vector<std::tuple<std::string, std::size_t, std::size_t>> queued_reports;
     const Progress main_progress = !concurrent ? progress : Progress([&](const std::string& stage, std::size_t done, std::size_t n) {
       if (stage_failed) throw OtherStageFailed{};
       report(progress, stage, done, n);
     });
     const Progress bolcf_progress = !concurrent ? progress : Progress([&](const std::string& stage, std::size_t done, std::size_t n) {
       if (stage_failed) throw OtherStageFailed{};
-      std::lock_guard<std::mutex> lock(held_mutex);
-      if (!reports_live) held_reports.emplace_back(stage, done, n);
-      else report(progress, stage, done, n);
+      if (!progress) return;
+      std::lock_guard<std::mutex> lock(queued_mutex);
+      queued_reports.emplace_back(stage, done, n);
     });
+    const auto give_queued_reports = [&] {
+      std::vector<std::tuple<std::string, std::size_t, std::size_t>> reports;
+      {
+        std::lock_guard<std::mutex> lock(queued_mutex);
+        reports.swap(queued_reports);
+      }
+      for (const auto& [stage, done, n] : reports) report(progress, stage, done, n);
+    };
     BolcfBuildStats bstats;
     std::shared_ptr<BolcfLocalizer> localizer;
     double bolcf_ms = 0;
@@ -214,7 +250,7 @@ class ChangeDetector {
       bolcf_ms = tb.lap();
     };
     std::future<void> bolcf_built;
-    if (concurrent) bolcf_built = std::async(std::launch::async, build_bolcf);
+    if (concurrent) bolcf_built = facade_detail::start_single_threaded(build_bolcf);
     Timer t;
     try {
       // 1. Ego-motion.
@@ -247,10 +283,8 @@ class ChangeDetector {
         st.ms["motion_prior"] = t.lap();
       }
       if (concurrent) {
-        std::lock_guard<std::mutex> lock(held_mutex);
-        for (const auto& [stage, done, n] : held_reports) report(progress, stage, done, n);
-        held_reports.clear();
-        reports_live = true;
+        while (bolcf_built.wait_for(std::chrono::milliseconds(20)) != std::future_status::ready) give_queued_reports();
+        give_queued_reports();
       }
     } catch (const OtherStageFailed&) {
       bolcf_built.get();  // rethrows the BoLCF stage's exception
@@ -408,8 +442,8 @@ class ChangeDetector {
     facade_detail::InFlightQuery in_flight;
     if (options_.concurrent_stages && in_flight.alone() && std::thread::hardware_concurrency() >= 2) {
       // BoLCF localization and the SBoW extraction need only the image: one on a second
-      // thread while this one extracts (each uses little of the other core on its own).
-      std::future<void> localized = std::async(std::launch::async, run_localize);
+      // thread while this one extracts, each on one core.
+      std::future<void> localized = facade_detail::start_single_threaded(run_localize);
       Timer t;
       std::optional<sbow::ImageFeatures> query;
       try {
