@@ -197,11 +197,28 @@ class FeatureExtractor {
   cv::Ptr<HarrisLaplace> detector_;
 };
 
+/// Layouts of a keyframe's section `sbow.kf.<frame>` (docs/map_format.md#keyframe-features).
+enum class KeyframeLayout : std::uint8_t {
+  Float32 = 1,  ///< x, y, scale, angle, response as f32: 20 bytes a keypoint, lossless
+  Packed = 2,   ///< 8 bytes a keypoint: x, y u16 fixed point, log scale u8, angle u8, response bfloat16
+};
+
+/// Rounds the keypoints to what layout Packed stores (positions to 2^-s px with s from the
+/// image size, scale to 1/16 octave, angle to 360/255 degrees, response to bfloat16), so the
+/// features in memory equal those a saved map gives back. Returns false and leaves `f` as it
+/// is when a keypoint lies outside what Packed holds (x or y negative or beyond 65535 * 2^-s,
+/// scale outside [2^-2, 2^14), an angle other than -1 outside [0, 360], a non-finite or
+/// bfloat16-overflowing response): save_keyframes then stores that keyframe in layout Float32.
+/// Idempotent: a second call changes nothing.
+bool quantize_keypoints(ImageFeatures& f);
+
 /// Map sections:  `sbow.projection` (B, seed, matrix), `sbow.index` (per keyframe: frame,
-/// anomaly flag, image size, feature count) and one `sbow.kf.<frame>` per keyframe
-/// (keypoints + codes), so a keyframe loads without reading the others.
+/// anomaly flag, image size, feature count, section layout) and one `sbow.kf.<frame>` per
+/// keyframe (keypoints + codes), so a keyframe loads without reading the others. With
+/// `layout` Packed (default) each keyframe whose keypoints fit is stored quantized
+/// (quantize_keypoints), the others in Float32; with Float32 every keyframe is stored as is.
 void save_keyframes(MapFileWriter& writer, const RandomProjection& projection,
-                    const std::vector<ImageFeatures>& keyframes);
+                    const std::vector<ImageFeatures>& keyframes, KeyframeLayout layout = KeyframeLayout::Packed);
 
 /// Lazy reader of the keyframe store of an open map file (keeps a reference to it).
 class KeyframeStore {
@@ -211,6 +228,7 @@ class KeyframeStore {
     bool anomaly = false;
     int image_width = 0, image_height = 0;
     std::size_t features = 0;
+    KeyframeLayout layout = KeyframeLayout::Float32;  ///< of its section (an index of layout 1: Float32)
   };
   explicit KeyframeStore(const MapFileReader& reader);
   const RandomProjection& projection() const { return projection_; }

@@ -267,15 +267,24 @@ CHANGEDET_PYTHON_BINDINGS(10, sbow) {
           py::arg("image"), py::arg("frame") = -1, py::arg("with_descriptors") = false,
           "ImageFeatures of a uint8 image (or (features, SIFT descriptors) with with_descriptors=True).");
 
+  py::enum_<KeyframeLayout>(m, "KeyframeLayout", "Layouts of a keyframe's section sbow.kf.<frame>.")
+      .value("Float32", KeyframeLayout::Float32, "f32 keypoints, 20 bytes each, lossless")
+      .value("Packed", KeyframeLayout::Packed, "8-byte keypoints (fixed-point position, log scale, bfloat16 response)");
+  m.def("quantize_keypoints", &quantize_keypoints, py::arg("features"),
+        "Rounds the keypoints in place to what layout Packed stores (what a saved map gives back); False "
+        "(features unchanged) when a keypoint lies outside what Packed holds.");
   m.def("save_keyframes", &save_keyframes, py::arg("writer"), py::arg("projection"), py::arg("keyframes"),
-        "Adds sections sbow.projection, sbow.index and sbow.kf.<frame> to a MapFileWriter.");
+        py::arg("layout") = KeyframeLayout::Packed,
+        "Adds sections sbow.projection, sbow.index and sbow.kf.<frame> to a MapFileWriter (Packed: each "
+        "keyframe whose keypoints fit, quantized; the others and every one with Float32 as they are).");
 
   py::class_<KeyframeStore::Entry>(m, "KeyframeEntry")
       .def_readonly("frame", &KeyframeStore::Entry::frame)
       .def_readonly("anomaly", &KeyframeStore::Entry::anomaly)
       .def_readonly("image_width", &KeyframeStore::Entry::image_width)
       .def_readonly("image_height", &KeyframeStore::Entry::image_height)
-      .def_readonly("features", &KeyframeStore::Entry::features);
+      .def_readonly("features", &KeyframeStore::Entry::features)
+      .def_readonly("layout", &KeyframeStore::Entry::layout);
   py::class_<KeyframeStore>(m, "KeyframeStore", "Lazy per-keyframe reader of a map's SBoW sections.")
       .def(py::init<const MapFileReader&>(), py::arg("reader"), py::keep_alive<1, 2>())
       .def_property_readonly("projection", &KeyframeStore::projection)

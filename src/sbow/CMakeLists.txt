@@ -3,5 +3,6 @@ changedet_add_test(sbow SOURCES
   ${PROJECT_SOURCE_DIR}/tests/cpp/test_sbow_detector.cpp
   ${PROJECT_SOURCE_DIR}/tests/cpp/test_sbow_codes.cpp
   ${PROJECT_SOURCE_DIR}/tests/cpp/test_sbow_scorer.cpp
+  ${PROJECT_SOURCE_DIR}/tests/cpp/test_sbow_store.cpp
   ${PROJECT_SOURCE_DIR}/tests/cpp/test_sbow_verified.cpp
   MODULES sbow)

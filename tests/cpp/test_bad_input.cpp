@@ -817,8 +817,9 @@ TEST_CASE("bad input: loading maps whose sections disagree", "[bad_input][facade
     const auto v = in.view("sbow.index");
     ByteReader r(v.data, v.size, "sbow.index");
     ByteWriter w;
-    w.put_u32(r.get_u32());
-    const std::size_t n = r.get_count(21, "keyframe");
+    const std::uint32_t layout = r.get_u32();  // 2: each keyframe ends with its section's layout byte
+    w.put_u32(layout);
+    const std::size_t n = r.get_count(layout >= 2 ? 22 : 21, "keyframe");
     w.put_u64(n);
     for (std::size_t i = 0; i < n; ++i) {
       w.put_i32(r.get_i32());
@@ -828,7 +829,9 @@ TEST_CASE("bad input: loading maps whose sections disagree", "[bad_input][facade
       w.put_i32(width);
       w.put_i32(height);
       w.put_u64(i == 2 ? features * 1000000 : features);
+      if (layout >= 2) w.put_u8(r.get_u8());
     }
+    r.expect_end();
     CHANGEDET_REJECTS_IO("KeyframeStore", "keyframe claiming a million times its features", ChangeDetector::load(rewrite("sbow_n", "sbow.index", w.take())),
                          "holds at most");
     test::fixed("sbow.index: a keyframe's feature count and image size were taken from the file unbounded: now "

@@ -127,7 +127,22 @@ def test_gardens_point_day_query_against_night_references(shared_data, tmp_path)
     assert store.entries[3].anomaly
     back = store.load(10)
     assert np.array_equal(back.codes.to_numpy(), refs[1].codes.to_numpy())
-    assert np.allclose(back.keypoints, refs[1].keypoints)
+    # Stored as layout Packed: the keypoints quantize_keypoints gives, within its grid.
+    assert store.entries[1].layout == cd.KeyframeLayout.Packed
+    q = cd.ImageFeatures()
+    q.image_width, q.image_height = refs[1].image_width, refs[1].image_height
+    q.keypoints, q.codes = refs[1].keypoints, refs[1].codes
+    assert cd.quantize_keypoints(q)
+    assert np.array_equal(back.keypoints, q.keypoints)
+    assert np.allclose(back.keypoints[:, :2], refs[1].keypoints[:, :2], atol=1 / 64)
+    assert np.allclose(back.keypoints[:, 2], refs[1].keypoints[:, 2], rtol=0.022)
+    # Float32 keeps them as they are.
+    w32 = cd.MapFileWriter()
+    cd.save_keyframes(w32, ex.projection, refs, layout=cd.KeyframeLayout.Float32)
+    w32.write(str(tmp_path / "f32.map"))
+    store32 = cd.KeyframeStore(cd.MapFileReader(str(tmp_path / "f32.map")))
+    assert store32.entries[1].layout == cd.KeyframeLayout.Float32
+    assert np.array_equal(store32.load(10).keypoints, refs[1].keypoints)
     with pytest.raises(RuntimeError, match="not an SBoW keyframe"):
         store.load(5)
 

@@ -28,6 +28,7 @@ class ByteWriter {
     bytes_.insert(bytes_.end(), b, b + sizeof(T));
   }
   void put_u8(std::uint8_t v) { bytes_.push_back(v); }
+  void put_u16(std::uint16_t v) { put(v); }
   void put_u32(std::uint32_t v) { put(v); }
   void put_u64(std::uint64_t v) { put(v); }
   void put_i32(std::int32_t v) { put(v); }
@@ -85,6 +86,7 @@ class ByteReader {
     return v;
   }
   std::uint8_t get_u8() { return get<std::uint8_t>(); }
+  std::uint16_t get_u16() { return get<std::uint16_t>(); }
   std::uint32_t get_u32() { return get<std::uint32_t>(); }
   std::uint64_t get_u64() { return get<std::uint64_t>(); }
   std::int32_t get_i32() { return get<std::int32_t>(); }
