@@ -4,6 +4,7 @@
 #include <fstream>
 #include <optional>
 #include <cmath>
+#include <cstring>
 #include <filesystem>
 #include <random>
 #include <set>
@@ -331,6 +332,59 @@ TEST_CASE("ChangeDetector::add_frames extends a map without rebuilding it", "[fa
   det.save(path);
   REQUIRE(ChangeDetector::load(path).size() == half + added);
   REQUIRE_THROWS_AS(ChangeDetector().add_frames(*seq), std::runtime_error);
+}
+
+TEST_CASE("a freshly built map and its saved copy give the same scores (keyframes kept as stored)", "[facade][sim]") {
+  const Dataset& d = dataset();
+  const auto seq = Sequence::Open(d.dir);
+  const eval::TaskSet tasks = eval::TaskSet::Read(d.dir + "/tasks.json");
+  // A small map (the first quarter of the route, a tiny vocabulary), exact NBNN (the fast
+  // search's approximate word look-up is not what this test is about).
+  ChangeDetectorOptions o = small_options();
+  o.bolcf.vocabulary.words = 512;
+  o.motion_prior.rounds = 5;
+  o.localization.exact = true;
+  const std::string part = test::temp_dir("facade_built_loaded");
+  std::filesystem::create_directories(part + "/images");
+  for (std::size_t i = 0; i < seq->size() / 4; ++i)
+    std::filesystem::create_symlink(seq->frame(i).image_path,
+                                    part + "/images/" + std::filesystem::path(seq->frame(i).image_path).filename().string());
+  std::filesystem::copy_file(d.dir + "/calib.txt", part + "/calib.txt");
+  ChangeDetector built_det(o);
+  built_det.build_map(*Sequence::Open(part));
+  REQUIRE(built_det.calibration() != nullptr);
+  const std::string path = part + "/m.map";
+  built_det.save(path);
+  const ChangeDetector loaded = ChangeDetector::load(path, built_det.options());
+  // Every keyframe's features in memory are the stored ones, bit for bit.
+  REQUIRE(loaded.keyframes() == built_det.keyframes());
+  for (int k : built_det.keyframes()) {
+    const sbow::ImageFeatures a = built_det.keyframe_features(k), b = loaded.keyframe_features(k);
+    REQUIRE(a.size() == b.size());
+    REQUIRE(a.codes.data() == b.codes.data());
+    REQUIRE(std::memcmp(a.keypoints.data(), b.keypoints.data(), a.size() * sizeof(Keypoint)) == 0);
+  }
+  int compared = 0;
+  for (std::size_t t = 0; t < tasks.tasks.size() && compared < 4; t += 3, ++compared) {
+    const cv::Mat img = cv::imread(d.dir + "/" + tasks.tasks[t].query);
+    const DetectionResult a = built_det.detect(img), b = loaded.detect(img);
+    INFO("task " << t);
+    REQUIRE(a.references == b.references);
+    REQUIRE(!a.references.empty());
+    REQUIRE(a.features.size() == b.features.size());
+    for (std::size_t i = 0; i < a.features.size(); ++i) {
+      REQUIRE(a.features[i].x == b.features[i].x);
+      REQUIRE(a.features[i].likelihood == b.features[i].likelihood);
+      REQUIRE(a.features[i].reference_frame == b.features[i].reference_frame);
+    }
+    REQUIRE(a.false_alarm == b.false_alarm);
+    REQUIRE(a.regions.size() == b.regions.size());
+    for (std::size_t i = 0; i < a.regions.size(); ++i) {
+      REQUIRE(a.regions[i].score == b.regions[i].score);
+      REQUIRE(a.regions[i].members == b.regions[i].members);
+    }
+  }
+  REQUIRE(compared == 4);
 }
 
 TEST_CASE("read_options_file takes SPEC names and refuses typos", "[facade]") {

@@ -820,6 +820,8 @@ class ChangeDetector {
         try {
           const std::size_t i = todo[k];
           sbow::ImageFeatures f = extractor_->extract(sequence.load_image(i));
+          // Kept as the map file stores them, so scores do not depend on a save and load.
+          sbow::quantize_keypoints(f);
           f.frame = static_cast<int>(i) + offset;
           f.anomaly = frames_[i + offset].anomaly;
           out[k] = std::move(f);
@@ -837,11 +839,16 @@ class ChangeDetector {
     if (todo.empty()) report(progress, "keyframe features", 0, 0);
   }
 
-  // Before extending a loaded map, pull its keyframe features into memory (save writes all).
+  // Before extending a loaded map, pull its keyframe features into memory (save writes all),
+  // as the next save stores them (a map of layout 1 is saved quantized).
   void materialize_keyframes() {
     if (!store_) return;
     for (int k : keyframes())
-      if (!keyframe_features_.count(k)) keyframe_features_[k] = store_->load(k);
+      if (!keyframe_features_.count(k)) {
+        sbow::ImageFeatures f = store_->load(k);
+        sbow::quantize_keypoints(f);
+        keyframe_features_[k] = std::move(f);
+      }
   }
 
   ChangeDetectorOptions options_;

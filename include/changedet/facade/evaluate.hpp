@@ -674,6 +674,7 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
         cv::Mat sift;
         Extracted& e = extracted[i];
         e.features = detector.extract_query(img, need_b.count(f) ? &sift : nullptr);
+        sbow::quantize_keypoints(e.features);  // as a map's keyframes are kept
         e.features.frame = f;
         e.features.anomaly = frames[f].anomaly;
         if (need_b.count(f))
