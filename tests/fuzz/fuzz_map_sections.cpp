@@ -10,7 +10,8 @@
 //   bolcf.index              BolcfIndex::load (with the input's vocabulary, else a small
 //                            built-in one), exact and fast queries
 //   bolcf.extractor          LocalFeatureOptions::from_json; a cheap dense extractor is run
-//   sbow.projection/index/kf KeyframeStore and every keyframe's load, RandomProjection
+//   sbow.projection/index/kf KeyframeStore and every keyframe's load (layouts 1 and 2; a
+//                            layout 2 keyframe saved again gives its bytes back), RandomProjection
 //   egomotion.odometry       load_odometry
 //   image_difference.background  BackgroundModel::Read, evidence of a small image, change_blobs
 //   sbow.calibration         ScoreCalibration::Read, false_alarm monotone and in (0, 1]
@@ -151,6 +152,21 @@ void fuzz_keyframes(const MapFileReader& r) {
       fuzz::expect(f.codes.size() == f.size() && f.codes.bits() == store.projection().bits(),
                    "keyframe store: codes do not match keypoints");
       f.check();
+      if (e.layout != sbow::KeyframeLayout::Packed) return;
+      // Layout 2 holds quantized keypoints: quantizing them again changes nothing, and
+      // saving them writes the section's bytes back.
+      sbow::ImageFeatures q = f;
+      fuzz::expect(sbow::quantize_keypoints(q), "keyframe store: loaded layout 2 keypoints do not fit layout 2");
+      fuzz::expect(q.keypoints.size() == f.keypoints.size() &&
+                       (f.keypoints.empty() ||
+                        std::memcmp(q.keypoints.data(), f.keypoints.data(), f.size() * sizeof(Keypoint)) == 0),
+                   "keyframe store: quantize_keypoints changes loaded layout 2 keypoints");
+      MapFileWriter w;
+      sbow::save_keyframes(w, store.projection(), {f});
+      const std::string path = fuzz::temp_dir() + "/keyframe.map";
+      w.write(path);
+      const std::string name = "sbow.kf." + std::to_string(e.frame);
+      fuzz::expect(MapFileReader(path).read(name) == r.read(name), "keyframe store: layout 2 does not round-trip");
     });
   }
 }

@@ -3,7 +3,8 @@
 //   map_file      a small simulated map, a vocabulary file, an empty map
 //   vocabulary_file  that map's vocabulary as 8-bit and float32 vocabulary files
 //   map_sections  that map's sections as a section list (fuzz::make_section_list), whole
-//   map_load      and one section at a time
+//   map_load      and one section at a time; its keyframes also in the layouts of older
+//                 builds (sbow.index and sbow.kf.* layout 1) and in layout Float32
 //   json          the map's meta and extractor JSON, tasks.json, objects.json (excerpt)
 //   tasks         tasks.json files written by eval::TaskSet::write
 //   sequence      the simulated dataset's text files as folder, KITTI and Malaga layouts
@@ -81,6 +82,40 @@ std::string lines(const std::vector<std::string>& v) {
   return s;
 }
 
+// Keyframe sections byte by byte as builds before keyframe layout 2 wrote them:
+// sbow.index layout 1 (no per-keyframe layout byte), sbow.kf.<frame> layout 1 (f32 keypoints).
+Sections layout1_store(const sbow::RandomProjection& projection, const std::vector<sbow::ImageFeatures>& keyframes) {
+  Sections out{{"sbow.projection", projection.serialize()}};
+  ByteWriter idx;
+  idx.put_u32(1);
+  idx.put_u64(keyframes.size());
+  for (const auto& f : keyframes) {
+    idx.put_i32(f.frame);
+    idx.put_u8(f.anomaly ? 1 : 0);
+    idx.put_i32(f.image_width);
+    idx.put_i32(f.image_height);
+    idx.put_u64(f.size());
+  }
+  out.emplace_back("sbow.index", idx.take());
+  for (const auto& f : keyframes) {
+    ByteWriter w;
+    w.put_u32(1);
+    w.put_i32(f.frame);
+    w.put_i32(f.codes.bits());
+    w.put_u64(f.size());
+    for (const Keypoint& k : f.keypoints) {
+      w.put_f32(k.x);
+      w.put_f32(k.y);
+      w.put_f32(k.scale);
+      w.put_f32(k.angle);
+      w.put_f32(k.response);
+    }
+    for (std::uint64_t v : f.codes.data()) w.put_u64(v);
+    out.emplace_back("sbow.kf." + std::to_string(f.frame), w.take());
+  }
+  return out;
+}
+
 void map_seeds(const std::string& work, const Sequence& seq) {
   ChangeDetectorOptions o;
   o.motion_prior.database_size = 500;
@@ -144,6 +179,26 @@ void map_seeds(const std::string& work, const Sequence& seq) {
   for (const auto& s : all)
     if (s.first == "sbow.projection" || s.first == "sbow.index" || s.first.rfind("sbow.kf.", 0) == 0) store.push_back(s);
   put("map_sections", "sbow_store.sections", fuzz::make_section_list(store));
+  // The same keyframes as builds before keyframe layout 2 wrote them (index layout 1, f32
+  // keypoints), alone and in the whole map; and the index of layout 2 with Float32 sections.
+  {
+    const MapFileReader reader(map);
+    const sbow::KeyframeStore kfs(reader);
+    std::vector<sbow::ImageFeatures> features;
+    for (const auto& e : kfs.entries()) features.push_back(kfs.load(e.frame));
+    const Sections v1 = layout1_store(kfs.projection(), features);
+    put("map_sections", "sbow_store_layout1.sections", fuzz::make_section_list(v1));
+    Sections whole_v1;
+    for (const auto& s : all)
+      if (s.first != "sbow.projection" && s.first != "sbow.index" && s.first.rfind("sbow.kf.", 0) != 0)
+        whole_v1.push_back(s);
+    whole_v1.insert(whole_v1.end(), v1.begin(), v1.end());
+    put("map_load", "tiny_layout1.sections", fuzz::make_section_list(whole_v1));
+    MapFileWriter fw;
+    sbow::save_keyframes(fw, kfs.projection(), features, sbow::KeyframeLayout::Float32);
+    fw.write(work + "/float32.map");
+    put("map_sections", "sbow_store_float32.sections", fuzz::make_section_list(sections_of(work + "/float32.map")));
+  }
 
   for (const auto& s : all) {
     if (s.first == "meta") put("json", "meta.json", s.second);
