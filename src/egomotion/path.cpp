@@ -158,14 +158,19 @@ std::vector<bool> KeyframeSelector::select(const std::vector<Track>& tracks, int
 }
 
 namespace {
-constexpr std::uint32_t kOdometryVersion = 1;
+// Layout 2: u32 2, u64 frames, per frame: i32 index, 9 f64 R (row-major), 3 f64 t, i32 inliers,
+// i32 tracks, f64 parallax, u8 status | anomaly << 3 | keyframe << 4, f64 curvature.
+// Layout 1 (older maps, read): the same but status, anomaly and keyframe as three u8, then
+// an f64 of the frame's milliseconds (written as 0 since maps keep no timings).
+constexpr std::uint32_t kOdometryLayout = 2;
 constexpr const char* kSection = "egomotion.odometry";
-constexpr std::size_t kFrameBytes = 4 + 9 * 8 + 3 * 8 + 4 + 4 + 8 + 1 + 8 + 1 + 1 + 8;
+constexpr std::size_t kFrameBytes1 = 4 + 9 * 8 + 3 * 8 + 4 + 4 + 8 + 1 + 8 + 1 + 1 + 8;
+constexpr std::size_t kFrameBytes2 = 4 + 9 * 8 + 3 * 8 + 4 + 4 + 8 + 1 + 8;
 }  // namespace
 
 void save_odometry(MapFileWriter& w, const std::vector<OdometryFrame>& frames) {
   ByteWriter b;
-  b.put_u32(kOdometryVersion);
+  b.put_u32(kOdometryLayout);
   b.put_u64(frames.size());
   for (const OdometryFrame& f : frames) {
     b.put_i32(f.index);
@@ -175,11 +180,9 @@ void save_odometry(MapFileWriter& w, const std::vector<OdometryFrame>& frames) {
     b.put_i32(f.inliers);
     b.put_i32(f.tracks);
     b.put_f64(f.parallax);
-    b.put_u8(static_cast<std::uint8_t>(f.status));
+    // The frame's odometry time is not kept: two builds of one sequence give one file.
+    b.put_u8(static_cast<std::uint8_t>(static_cast<unsigned>(f.status) | (f.anomaly ? 8u : 0u) | (f.keyframe ? 16u : 0u)));
     b.put_f64(f.curvature_deg);
-    b.put_u8(f.anomaly ? 1 : 0);
-    b.put_u8(f.keyframe ? 1 : 0);
-    b.put_f64(0.0);  // the frame's odometry time is not kept: two builds of one sequence give one file
   }
   w.add_section(kSection, b.take());
 }
@@ -190,8 +193,10 @@ std::vector<OdometryFrame> load_odometry(const MapFileReader& reader) {
   const auto v = reader.view(kSection);
   ByteReader b(v.data, v.size, ctx);
   const std::uint32_t ver = b.get_u32();
-  CHANGEDET_IO_CHECK(ver == kOdometryVersion, ctx << ": unsupported version " << ver);
-  const std::size_t n = b.get_count(kFrameBytes, "frame");
+  CHANGEDET_IO_CHECK(ver == 1 || ver == 2, ctx << ": unsupported version " << ver
+                                               << (ver > kOdometryLayout ? " (a newer changedet wrote it)" : "")
+                                               << "; this build reads layouts 1 and 2");
+  const std::size_t n = b.get_count(ver == 1 ? kFrameBytes1 : kFrameBytes2, "frame");
   std::vector<OdometryFrame> frames(n);
   for (std::size_t i = 0; i < n; ++i) {
     OdometryFrame& f = frames[i];
@@ -202,13 +207,21 @@ std::vector<OdometryFrame> load_odometry(const MapFileReader& reader) {
     f.inliers = b.get_i32();
     f.tracks = b.get_i32();
     f.parallax = b.get_f64();
-    const std::uint8_t s = b.get_u8();
+    std::uint8_t s = b.get_u8();
+    if (ver == 2) {
+      CHANGEDET_IO_CHECK(s < 32, ctx << ": frame " << i << " has invalid flags " << int(s));
+      f.anomaly = s & 8;
+      f.keyframe = s & 16;
+      s &= 7;
+    }
     CHANGEDET_IO_CHECK(s < 7, ctx << ": frame " << i << " has invalid status " << int(s));
     f.status = static_cast<OdometryStatus>(s);
     f.curvature_deg = b.get_f64();
-    f.anomaly = b.get_u8() != 0;
-    f.keyframe = b.get_u8() != 0;
-    f.ms = b.get_f64();
+    if (ver == 1) {
+      f.anomaly = b.get_u8() != 0;
+      f.keyframe = b.get_u8() != 0;
+      f.ms = b.get_f64();
+    }
     CHANGEDET_IO_CHECK(f.R.allFinite() && f.t.allFinite(), ctx << ": frame " << i << " has a non-finite pose");
   }
   b.expect_end();

@@ -16,6 +16,7 @@
 
 using namespace changedet;
 using Catch::Matchers::Contains;
+using Catch::Matchers::Equals;
 
 namespace {
 
@@ -522,6 +523,66 @@ TEST_CASE("save_odometry / load_odometry round-trip through a map file", "[egomo
   CHECK(back[2].anomaly);
   CHECK(back[2].keyframe);
   CHECK(back[2].curvature_deg == 12.5);
+  CHECK(!back[1].anomaly);
+  CHECK(!back[1].keyframe);
+  CHECK(back[1].status == OdometryStatus::Ok);
+  // Layout 2: 125 bytes a frame (no milliseconds; status and flags in one byte).
+  CHECK(r.info("egomotion.odometry").size == 12 + 3 * 125);
+  const std::vector<std::uint8_t> bytes2 = r.read("egomotion.odometry");
+  // Layout 1, as builds before layout 2 wrote it, still loads (with its milliseconds).
+  {
+    ByteWriter b;
+    b.put_u32(1);
+    b.put_u64(frames.size());
+    for (const OdometryFrame& f : frames) {
+      b.put_i32(f.index);
+      for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j) b.put_f64(f.R(i, j));
+      for (int k = 0; k < 3; ++k) b.put_f64(f.t(k));
+      b.put_i32(f.inliers);
+      b.put_i32(f.tracks);
+      b.put_f64(f.parallax);
+      b.put_u8(static_cast<std::uint8_t>(f.status));
+      b.put_f64(f.curvature_deg);
+      b.put_u8(f.anomaly ? 1 : 0);
+      b.put_u8(f.keyframe ? 1 : 0);
+      b.put_f64(f.index * 1.5);
+    }
+    MapFileWriter w1;
+    w1.add_section("egomotion.odometry", b.take());
+    const std::string file1 = test::temp_dir("egomotion_io_v1") + "/odo.map";
+    w1.write(file1);
+    const auto v1 = load_odometry(MapFileReader(file1));
+    REQUIRE(v1.size() == 3);
+    CHECK((v1[1].R - frames[1].R).norm() == 0.0);
+    CHECK(v1[1].tracks == 400);
+    CHECK(v1[2].status == OdometryStatus::PureRotation);
+    CHECK(v1[2].anomaly);
+    CHECK(v1[2].keyframe);
+    CHECK(!v1[1].anomaly);
+    CHECK(v1[2].curvature_deg == 12.5);
+    CHECK(v1[2].ms == 3.0);
+  }
+  // Damaged layout 2: flags beyond status | anomaly | keyframe, a status past the last, a newer layout.
+  const auto error_of = [&](std::size_t at, std::uint8_t value) -> std::string {
+    std::vector<std::uint8_t> b = bytes2;
+    b.at(at) = value;
+    MapFileWriter wb;
+    wb.add_section("egomotion.odometry", b);
+    const std::string fb = test::temp_dir("egomotion_io_bad") + "/odo.map";
+    wb.write(fb);
+    try {
+      load_odometry(MapFileReader(fb));
+    } catch (const IoError& e) {
+      return e.what();
+    }
+    return "(no error)";
+  };
+  const std::size_t flags1 = 12 + 125 + 4 + 96 + 4 + 4 + 8;  // frame 1's status byte
+  CHECK_THAT(error_of(flags1, 32), Contains("frame 1 has invalid flags 32"));
+  CHECK_THAT(error_of(flags1, 7), Contains("frame 1 has invalid status 7"));
+  CHECK_THAT(error_of(0, 3), Contains("version 3 (a newer changedet wrote it)"));
+  CHECK_THAT(error_of(flags1, 0 | 8 | 16), Equals("(no error)"));
   MapFileWriter w2;
   w2.add_section("other", {1, 2, 3});
   w2.write(file);
