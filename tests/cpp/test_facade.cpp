@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <functional>
 #include <random>
 #include <set>
 #include <thread>
@@ -356,6 +357,24 @@ TEST_CASE("a freshly built map and its saved copy give the same scores (keyframe
   const std::string path = part + "/m.map";
   built_det.save(path);
   const ChangeDetector loaded = ChangeDetector::load(path, built_det.options());
+  // Frames (no poses: the folder has no poses.txt) and odometry as built.
+  REQUIRE(loaded.frames().size() == built_det.frames().size());
+  for (std::size_t i = 0; i < loaded.frames().size(); ++i) {
+    const MapFrame &a = built_det.frames()[i], &b = loaded.frames()[i];
+    REQUIRE(b.index == a.index);
+    REQUIRE(b.timestamp == a.timestamp);
+    REQUIRE(b.image_path == a.image_path);
+    REQUIRE(!a.pose);
+    REQUIRE(!b.pose);
+    REQUIRE(b.keyframe == a.keyframe);
+    REQUIRE(b.anomaly == a.anomaly);
+    REQUIRE(b.curvature_deg == a.curvature_deg);
+    const OdometryFrame &oa = built_det.odometry()[i], &ob = loaded.odometry()[i];
+    REQUIRE(ob.R == oa.R);
+    REQUIRE(ob.t == oa.t);
+    REQUIRE(ob.status == oa.status);
+    REQUIRE((ob.keyframe == oa.keyframe && ob.anomaly == oa.anomaly && ob.parallax == oa.parallax));
+  }
   // Every keyframe's features in memory are the stored ones, bit for bit.
   REQUIRE(loaded.keyframes() == built_det.keyframes());
   for (int k : built_det.keyframes()) {
@@ -385,6 +404,85 @@ TEST_CASE("a freshly built map and its saved copy give the same scores (keyframe
     }
   }
   REQUIRE(compared == 4);
+}
+
+TEST_CASE("map.frames: layout 2 (shared path prefixes, poses only when known), layout 1 still loads", "[facade][sim]") {
+  const ChangeDetector& det = built().det;
+  const std::string dir = test::temp_dir("facade_frames_layouts");
+  det.save(dir + "/m.map");
+  std::vector<std::pair<std::string, std::vector<std::uint8_t>>> sections;
+  {
+    const MapFileReader r(dir + "/m.map");
+    for (const auto& s : r.sections()) sections.emplace_back(s.name, r.read(s.name));
+  }
+  const auto with_frames = [&](const std::string& name, const std::vector<std::uint8_t>& frames) {
+    MapFileWriter w;
+    for (const auto& [n, b] : sections) w.add_section(n, n == ChangeDetector::kFramesSection ? frames : b);
+    const std::string p = dir + "/" + name + ".map";
+    w.write(p);
+    return p;
+  };
+  const auto same_frames = [&](const ChangeDetector& other) {
+    REQUIRE(other.frames().size() == det.frames().size());
+    for (std::size_t i = 0; i < det.frames().size(); ++i) {
+      const MapFrame &a = det.frames()[i], &b = other.frames()[i];
+      REQUIRE(b.index == a.index);
+      REQUIRE(b.timestamp == a.timestamp);
+      REQUIRE(b.image_path == a.image_path);
+      REQUIRE(b.pose.has_value() == a.pose.has_value());
+      if (a.pose) REQUIRE(b.pose->to_row_major() == a.pose->to_row_major());
+      REQUIRE(b.keyframe == a.keyframe);
+      REQUIRE(b.anomaly == a.anomaly);
+      REQUIRE(b.curvature_deg == a.curvature_deg);
+    }
+  };
+  std::vector<std::uint8_t> v2;
+  for (const auto& [n, b] : sections)
+    if (n == ChangeDetector::kFramesSection) v2 = b;
+  REQUIRE(v2.size() >= 16);
+  REQUIRE(v2[0] == 2);
+  same_frames(ChangeDetector::load(dir + "/m.map"));
+  // Layout 1, as builds before layout 2 wrote it.
+  ByteWriter b1;
+  b1.put_u64(det.frames().size());
+  for (const auto& f : det.frames()) {
+    b1.put_i32(f.index);
+    b1.put_f64(f.timestamp);
+    b1.put_string(f.image_path);
+    b1.put_u8(f.pose ? 1 : 0);
+    const auto a = f.pose ? f.pose->to_row_major() : std::array<double, 12>{};
+    for (double v : a) b1.put_f64(v);
+    b1.put_u8(static_cast<std::uint8_t>((f.keyframe ? 1 : 0) | (f.anomaly ? 2 : 0)));
+    b1.put_f64(f.curvature_deg);
+  }
+  const std::vector<std::uint8_t> v1 = b1.take();
+  INFO("layout 1: " << v1.size() << " bytes, layout 2: " << v2.size());
+  REQUIRE(v2.size() + 20 * det.frames().size() < v1.size());  // the image paths share their folder
+  same_frames(ChangeDetector::load(with_frames("v1", v1)));
+  // Damaged layout 2: frame 0's flags byte, its shared prefix (no previous path), frame 1's
+  // prefix longer than frame 0's path, a newer layout, a cut.
+  const auto error_of = [&](const std::string& name, const std::function<void(std::vector<std::uint8_t>&)>& edit) {
+    std::vector<std::uint8_t> b = v2;
+    edit(b);
+    try {
+      ChangeDetector::load(with_frames(name, b));
+    } catch (const IoError& e) {
+      return std::string(e.what());
+    }
+    return std::string("(no error)");
+  };
+  const std::size_t frame0 = 16;  // u32 2, u32 0xFFFFFFFF, u64 frames
+  CHECK_THAT(error_of("flags", [&](auto& b) { b[frame0 + 8] = 8; }), Catch::Contains("frame 0 has flags 8"));
+  CHECK_THAT(error_of("shared0", [&](auto& b) { b[frame0 + 9] = 1; }),
+             Catch::Contains("frame 0 shares 1 bytes of the previous image path (there is none)"));
+  const std::size_t path0 = det.frames()[0].image_path.size();
+  const std::size_t frame1 = frame0 + 8 + 1 + 2 + 4 + path0 + (det.frames()[0].pose ? 96 : 0) + 8;
+  CHECK_THAT(error_of("shared1", [&](auto& b) { b[frame1 + 9] = 0xFF; b[frame1 + 10] = 0xFF; }),
+             Catch::Contains("frame 1 shares 65535 bytes of the previous image path, which has " + std::to_string(path0)));
+  CHECK_THAT(error_of("newer", [&](auto& b) { b[0] = 3; }),
+             Catch::Contains("'map.frames': layout 3 (a newer changedet wrote it)"));
+  CHECK_THAT(error_of("cut", [&](auto& b) { b.resize(b.size() - 3); }), Catch::Contains("map.frames"));
+  CHECK_THAT(error_of("trailing", [&](auto& b) { b.push_back(0); }), Catch::Contains("unexpected trailing bytes"));
 }
 
 TEST_CASE("read_options_file takes SPEC names and refuses typos", "[facade]") {

@@ -3,14 +3,16 @@
 //   map_file      a small simulated map, a vocabulary file, an empty map
 //   vocabulary_file  that map's vocabulary as 8-bit and float32 vocabulary files
 //   map_sections  that map's sections as a section list (fuzz::make_section_list), whole
-//   map_load      and one section at a time; its keyframes also in the layouts of older
-//                 builds (sbow.index and sbow.kf.* layout 1) and in layout Float32
+//   map_load      and one section at a time; also the whole map and its keyframes and
+//                 odometry in the layouts of older builds (sbow.*, map.frames and
+//                 egomotion.odometry layout 1), its keyframes in layout Float32
 //   json          the map's meta and extractor JSON, tasks.json, objects.json (excerpt)
 //   tasks         tasks.json files written by eval::TaskSet::write
 //   sequence      the simulated dataset's text files as folder, KITTI and Malaga layouts
 //   options       options files written by cv::FileStorage (YAML, JSON)
 // Deterministic: the same files on every run. Takes a few seconds (simulates 24 frames
 // of 160x120 and builds a map with small vocabularies).
+#include <array>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -116,6 +118,43 @@ Sections layout1_store(const sbow::RandomProjection& projection, const std::vect
   return out;
 }
 
+// map.frames and egomotion.odometry as builds before their layout 2 wrote them.
+Bytes layout1_frames(const std::vector<MapFrame>& frames) {
+  ByteWriter b;
+  b.put_u64(frames.size());
+  for (const auto& f : frames) {
+    b.put_i32(f.index);
+    b.put_f64(f.timestamp);
+    b.put_string(f.image_path);
+    b.put_u8(f.pose ? 1 : 0);
+    const auto a = f.pose ? f.pose->to_row_major() : std::array<double, 12>{};
+    for (double v : a) b.put_f64(v);
+    b.put_u8(static_cast<std::uint8_t>((f.keyframe ? 1 : 0) | (f.anomaly ? 2 : 0)));
+    b.put_f64(f.curvature_deg);
+  }
+  return b.take();
+}
+Bytes layout1_odometry(const std::vector<OdometryFrame>& frames) {
+  ByteWriter b;
+  b.put_u32(1);
+  b.put_u64(frames.size());
+  for (const OdometryFrame& f : frames) {
+    b.put_i32(f.index);
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) b.put_f64(f.R(r, c));
+    for (int k = 0; k < 3; ++k) b.put_f64(f.t(k));
+    b.put_i32(f.inliers);
+    b.put_i32(f.tracks);
+    b.put_f64(f.parallax);
+    b.put_u8(static_cast<std::uint8_t>(f.status));
+    b.put_f64(f.curvature_deg);
+    b.put_u8(f.anomaly ? 1 : 0);
+    b.put_u8(f.keyframe ? 1 : 0);
+    b.put_f64(0.0);
+  }
+  return b.take();
+}
+
 void map_seeds(const std::string& work, const Sequence& seq) {
   ChangeDetectorOptions o;
   o.motion_prior.database_size = 500;
@@ -188,12 +227,21 @@ void map_seeds(const std::string& work, const Sequence& seq) {
     for (const auto& e : kfs.entries()) features.push_back(kfs.load(e.frame));
     const Sections v1 = layout1_store(kfs.projection(), features);
     put("map_sections", "sbow_store_layout1.sections", fuzz::make_section_list(v1));
+    // The whole map as an older build wrote it: keyframes, map.frames and odometry in layout 1.
     Sections whole_v1;
-    for (const auto& s : all)
-      if (s.first != "sbow.projection" && s.first != "sbow.index" && s.first.rfind("sbow.kf.", 0) != 0)
+    for (const auto& s : all) {
+      if (s.first == "sbow.projection" || s.first == "sbow.index" || s.first.rfind("sbow.kf.", 0) == 0) continue;
+      if (s.first == ChangeDetector::kFramesSection)
+        whole_v1.emplace_back(s.first, layout1_frames(det.frames()));
+      else if (s.first == "egomotion.odometry")
+        whole_v1.emplace_back(s.first, layout1_odometry(det.odometry()));
+      else
         whole_v1.push_back(s);
+    }
     whole_v1.insert(whole_v1.end(), v1.begin(), v1.end());
     put("map_load", "tiny_layout1.sections", fuzz::make_section_list(whole_v1));
+    put("map_sections", "egomotion_odometry_layout1.sections",
+        fuzz::make_section_list(Sections{{"egomotion.odometry", layout1_odometry(det.odometry())}}));
     MapFileWriter fw;
     sbow::save_keyframes(fw, kfs.projection(), features, sbow::KeyframeLayout::Float32);
     fw.write(work + "/float32.map");

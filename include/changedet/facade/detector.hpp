@@ -607,19 +607,7 @@ class ChangeDetector {
     const std::string ms = meta.dump(2);
     w.add_section("meta", std::vector<std::uint8_t>(ms.begin(), ms.end()));
 
-    ByteWriter fb;
-    fb.put_u64(frames_.size());
-    for (const auto& f : frames_) {
-      fb.put_i32(f.index);
-      fb.put_f64(f.timestamp);
-      fb.put_string(f.image_path);
-      fb.put_u8(f.pose ? 1 : 0);
-      const auto a = f.pose ? f.pose->to_row_major() : std::array<double, 12>{};
-      for (double v : a) fb.put_f64(v);
-      fb.put_u8(static_cast<std::uint8_t>((f.keyframe ? 1 : 0) | (f.anomaly ? 2 : 0)));
-      fb.put_f64(f.curvature_deg);
-    }
-    w.add_section(kFramesSection, fb.take());
+    w.add_section(kFramesSection, frames_bytes(frames_));
     save_odometry(w, odometry_);
     if (prior_) prior_->save(w);
     localizer_->save(w);
@@ -667,28 +655,7 @@ class ChangeDetector {
       throw IoError(path + ": section 'meta': " + e.what());
     }
     const auto fv = reader->view(kFramesSection);
-    ByteReader fr(fv.data, fv.size, path + ": section '" + kFramesSection + "'");
-    const std::size_t n = fr.get_count(4 + 8 + 8 + 1 + 96 + 1 + 8, "frames");
-    for (std::size_t i = 0; i < n; ++i) {
-      MapFrame f;
-      f.index = fr.get_i32();
-      f.timestamp = fr.get_f64();
-      f.image_path = fr.get_string();
-      const bool has_pose = fr.get_u8() != 0;
-      std::array<double, 12> a{};
-      for (double& v : a) v = fr.get_f64();
-      if (has_pose) {
-        for (double v : a) CHANGEDET_IO_CHECK(std::isfinite(v), fr.context() << ": non-finite pose of frame " << i);
-        f.pose = Pose::from_row_major(a);
-      }
-      const std::uint8_t flags = fr.get_u8();
-      f.keyframe = flags & 1;
-      f.anomaly = flags & 2;
-      f.curvature_deg = fr.get_f64();
-      CHANGEDET_IO_CHECK(f.index == static_cast<int>(i), fr.context() << ": frame " << i << " has index " << f.index);
-      d.frames_.push_back(std::move(f));
-    }
-    fr.expect_end();
+    d.frames_ = frames_from_bytes(fv.data, fv.size, path + ": section '" + kFramesSection + "'");
     d.odometry_ = load_odometry(*reader);
     CHANGEDET_IO_CHECK(d.odometry_.size() == d.frames_.size(),
                        path << ": section 'egomotion.odometry' holds " << d.odometry_.size() << " frames, the map "
@@ -774,6 +741,114 @@ class ChangeDetector {
 
   // Appends frames [first, first + odo.size()) of `sequence` with their odometry as the
   // next map frames (indices continue from size()).
+  // Section map.frames. Layout 2: u32 2, u32 0xFFFFFFFF (read as layout 1's leading u64 frame
+  // count, a count no section can hold), u64 frames, per frame: f64 time stamp, u8 flags
+  // (1 pose, 2 keyframe, 4 anomaly), u16 bytes shared with the previous frame's image path,
+  // u32 length and bytes of the rest of it, 12 f64 pose (row-major 3x4) when flag 1, f64
+  // curvature. Layout 1 (older maps, read): u64 frames, per frame: i32 index, f64 time stamp,
+  // u64 length and bytes of the image path, u8 has pose, 12 f64 pose (zeros when none), u8 flags
+  // (1 keyframe, 2 anomaly), f64 curvature.
+  static constexpr std::uint32_t kFramesLayout = 2;
+  static constexpr std::uint32_t kLayoutMark = 0xFFFFFFFFu;
+
+  static std::vector<std::uint8_t> frames_bytes(const std::vector<MapFrame>& frames) {
+    ByteWriter b;
+    b.put_u32(kFramesLayout);
+    b.put_u32(kLayoutMark);
+    b.put_u64(frames.size());
+    const std::string* previous = nullptr;
+    for (const auto& f : frames) {
+      b.put_f64(f.timestamp);
+      b.put_u8(static_cast<std::uint8_t>((f.pose ? 1 : 0) | (f.keyframe ? 2 : 0) | (f.anomaly ? 4 : 0)));
+      std::size_t shared = 0;
+      if (previous) {
+        const std::size_t most = std::min<std::size_t>({previous->size(), f.image_path.size(), 65535});
+        while (shared < most && (*previous)[shared] == f.image_path[shared]) ++shared;
+      }
+      const std::size_t rest = f.image_path.size() - shared;
+      CHANGEDET_CHECK(rest <= 0xFFFFFFFFu, "save: frame " << f.index << "'s image path is " << f.image_path.size()
+                                                          << " bytes long");
+      b.put_u16(static_cast<std::uint16_t>(shared));
+      b.put_u32(static_cast<std::uint32_t>(rest));
+      b.put_bytes(f.image_path.data() + shared, rest);
+      if (f.pose)
+        for (double v : f.pose->to_row_major()) b.put_f64(v);
+      b.put_f64(f.curvature_deg);
+      previous = &f.image_path;
+    }
+    return b.take();
+  }
+
+  static std::vector<MapFrame> frames_from_bytes(const std::uint8_t* data, std::size_t size, const std::string& context) {
+    ByteReader fr(data, size, context);
+    std::uint32_t layout = 1;
+    if (size >= 8) {
+      std::uint32_t mark;
+      std::memcpy(&mark, data + 4, 4);  // 0xFFFFFFFF reads the same in either byte order
+      if (mark == kLayoutMark) {
+        layout = fr.get_u32();
+        fr.get_u32();
+        CHANGEDET_IO_CHECK(layout == kFramesLayout, context << ": layout " << layout
+                                                            << (layout > kFramesLayout ? " (a newer changedet wrote it)" : "")
+                                                            << "; this build reads layouts 1 and 2");
+      }
+    }
+    std::vector<MapFrame> frames;
+    const auto read_pose = [&](std::size_t i) {
+      std::array<double, 12> a{};
+      for (double& v : a) v = fr.get_f64();
+      for (double v : a) CHANGEDET_IO_CHECK(std::isfinite(v), fr.context() << ": non-finite pose of frame " << i);
+      return Pose::from_row_major(a);
+    };
+    if (layout == 1) {
+      const std::size_t n = fr.get_count(4 + 8 + 8 + 1 + 96 + 1 + 8, "frames");
+      for (std::size_t i = 0; i < n; ++i) {
+        MapFrame f;
+        f.index = fr.get_i32();
+        f.timestamp = fr.get_f64();
+        f.image_path = fr.get_string();
+        const bool has_pose = fr.get_u8() != 0;
+        if (has_pose) {
+          f.pose = read_pose(i);
+        } else {
+          for (int k = 0; k < 12; ++k) fr.get_f64();
+        }
+        const std::uint8_t flags = fr.get_u8();
+        f.keyframe = flags & 1;
+        f.anomaly = flags & 2;
+        f.curvature_deg = fr.get_f64();
+        CHANGEDET_IO_CHECK(f.index == static_cast<int>(i), fr.context() << ": frame " << i << " has index " << f.index);
+        frames.push_back(std::move(f));
+      }
+    } else {
+      const std::size_t n = fr.get_count(8 + 1 + 2 + 4 + 8, "frames");
+      frames.reserve(n);
+      for (std::size_t i = 0; i < n; ++i) {
+        MapFrame f;
+        f.index = static_cast<int>(i);
+        f.timestamp = fr.get_f64();
+        const std::uint8_t flags = fr.get_u8();
+        CHANGEDET_IO_CHECK(flags < 8, fr.context() << ": frame " << i << " has flags " << int(flags));
+        const std::size_t shared = fr.get_u16();
+        CHANGEDET_IO_CHECK(i > 0 ? shared <= frames.back().image_path.size() : shared == 0,
+                           fr.context() << ": frame " << i << " shares " << shared << " bytes of the previous image path"
+                                        << (i > 0 ? ", which has " + std::to_string(frames.back().image_path.size())
+                                                  : std::string(" (there is none)")));
+        const std::uint32_t rest = fr.get_u32();
+        const std::uint8_t* bytes = fr.get_span(rest);
+        if (shared) f.image_path.assign(frames.back().image_path, 0, shared);
+        f.image_path.append(reinterpret_cast<const char*>(bytes), rest);
+        if (flags & 1) f.pose = read_pose(i);
+        f.keyframe = flags & 2;
+        f.anomaly = flags & 4;
+        f.curvature_deg = fr.get_f64();
+        frames.push_back(std::move(f));
+      }
+    }
+    fr.expect_end();
+    return frames;
+  }
+
   void append_frames(const Sequence& sequence, std::size_t first, const std::vector<OdometryFrame>& odo,
                      MapBuildStats& st) {
     for (std::size_t k = 0; k < odo.size(); ++k) {
