@@ -150,12 +150,16 @@ enum class WordSearch {
 
 /// How a vocabulary file stores its centroids (section bolcf.vocabulary).
 enum class VocabularyEncoding {
-  Float32,  ///< layout 2: float32 per dimension (4 D bytes a word); memory-mapped in place
-  Uint8,    ///< layout 3 (default of vocabulary files): 8 bits per dimension with a per-word
-            ///< float32 offset and scale (D + 8 bytes a word), decoded once per process
-};
+  Float32 = 0,  ///< layout 2: float32 per dimension (4 D bytes a word); memory-mapped in place
+  Uint8 = 1,    ///< layout 3 (default of vocabulary files): 8 bits per dimension with a per-word
+                ///< float32 offset and scale (D + 8 bytes a word), decoded once per process
+  Pq16 = 2,     ///< layout 4: product quantization, 16 sub-vectors of 256 centroids (16 bytes a
+                ///< word or inner node + a 256 x D float codebook); kept compressed, memory-mapped,
+                ///< distances by asymmetric distance computation (ADC) from per-query tables
+  Pq32 = 3,     ///< layout 4 with 32 sub-vectors (32 bytes a row)
+};  // (the values are the encoding byte of bolcf.vocabulary_ref)
 const char* to_string(VocabularyEncoding e);
-/// "float32" / "uint8"; std::invalid_argument otherwise.
+/// "float32" / "uint8" / "pq16" / "pq32"; std::invalid_argument otherwise.
 VocabularyEncoding vocabulary_encoding_from_string(const std::string& s);
 
 /// 64-bit FNV-1a of bytes (continuing from `h`).
@@ -197,6 +201,9 @@ struct VocabularyStats {
 
 /// A vocabulary tree whose leaves are the words; a word's exemplar f̄(w) is the mean of
 /// its training descriptors. Immutable after training/loading; all queries thread-safe.
+/// A product-quantized one (read from a pq16 / pq32 file) keeps every row as codes: its
+/// exemplars are what the codes stand for, and every distance the library computes to a
+/// word or inner node is the ADC distance to that (the exact distance up to rounding).
 class Vocabulary {
  public:
   static constexpr int kMaxWords = 1 << 20;
@@ -219,13 +226,28 @@ class Vocabulary {
   int size() const;       ///< number of words W
   int dimension() const;  ///< D
   bool empty() const { return size() == 0; }
-  /// Word exemplars, W x D CV_32F (row w = f̄(w)).
+  /// Word exemplars, W x D CV_32F (row w = f̄(w)). A product-quantized vocabulary decodes
+  /// them on the first call (W x D x 4 bytes, kept; the library's own searches never call
+  /// it, except for WordSearch::Flann's trees).
   const cv::Mat& exemplars() const;
+  /// Product quantization (pq16 / pq32): the number M of sub-vectors a row is cut into
+  /// (sub-vector s: dimensions [floor(s D / M), floor((s+1) D / M))), 0 for float rows.
+  int pq_subvectors() const;
+  /// The M one-byte codes of word w (a view of the mapped file). std::invalid_argument
+  /// without product quantization.
+  const std::uint8_t* pq_codes(std::uint32_t w) const;
+  /// ADC tables of N x D queries: N x (M * 256) CV_32F, entry (i, 256 s + c) the squared
+  /// distance of query i's sub-vector s to centroid c of sub-space s.
+  cv::Mat pq_tables(const cv::Mat& queries) const;
+  /// Squared distance of the query whose table row is `table` to word w: the sum of M
+  /// table entries, = ‖q − f̄(w)‖² up to rounding.
+  float pq_distance_sqr(const float* table, std::uint32_t w) const;
   /// Lower bounds for exact NBNN: an orthonormal basis of the exemplars' kBoundDims
   /// principal axes (basis, kBoundDims x D) and every exemplar projected on it (projected,
   /// W x kBoundDims). Since ‖basis (a − b)‖ ≤ ‖a − b‖, a projected distance bounds the full one
   /// from below, so the exact distance skips most full-length comparisons without changing
-  /// its result. Computed on first use (thread-safe); empty when D < 2 kBoundDims.
+  /// its result. Computed on first use (thread-safe); empty when D < 2 kBoundDims and for
+  /// product-quantized vocabularies (their ADC distances cost M table look-ups already).
   struct BoundProjection {
     cv::Mat basis;
     cv::Mat projected;
@@ -250,10 +272,13 @@ class Vocabulary {
 
   /// Serialised bytes (section "bolcf.vocabulary") and back; errors name `context`.
   /// to_bytes(): float32, lossless (layout 2; layout 1 for a tree read from layout 1, whose
-  /// nodes are not breadth-first); to_bytes(Uint8): layout 3, 8-bit centroids (a tree
-  /// trained or read from layout 2/3 only). from_bytes reads layouts 1-3; with `backing`
-  /// (what owns `data`, e.g. the memory-mapped file) a float32 layout-2 section is used in
-  /// place instead of copied.
+  /// nodes are not breadth-first); to_bytes(Uint8): layout 3, 8-bit centroids;
+  /// to_bytes(Pq16 / Pq32): layout 4, product quantization (a codebook trained by k-means in
+  /// each sub-space on up to 65,536 of the rows, deterministic; a vocabulary read from the
+  /// same encoding writes its own codebook and codes back unchanged). Layouts 3 and 4 need a
+  /// tree trained or read from layouts 2-4. from_bytes reads layouts 1-4; with `backing`
+  /// (what owns `data`, e.g. the memory-mapped file) a float32 layout-2 section and the
+  /// codes of a layout-4 one are used in place instead of copied.
   std::vector<std::uint8_t> to_bytes() const;
   std::vector<std::uint8_t> to_bytes(VocabularyEncoding encoding) const;
   static Vocabulary from_bytes(const std::uint8_t* data, std::size_t size, const std::string& context,
@@ -373,8 +398,11 @@ class BolcfIndex {
  private:
   // q: N x D query descriptors; qp: their projection on the vocabulary's bound basis
   // (N x kBoundDims, or empty: no lower bounds).
-  double exact_distance(const cv::Mat& q, const cv::Mat& qp, std::size_t entry, double stop_above) const;
+  // tables: their ADC tables (product-quantized vocabularies, else empty).
+  double exact_distance(const cv::Mat& q, const cv::Mat& qp, const cv::Mat& tables, std::size_t entry,
+                        double stop_above) const;
   cv::Mat project_for_bounds(const cv::Mat& q) const;
+  cv::Mat tables_for(const cv::Mat& q) const;
   std::shared_ptr<const Vocabulary> vocab_;
   std::vector<int> frames_;
   std::vector<std::vector<std::uint32_t>> codes_;
@@ -453,7 +481,8 @@ std::uint64_t save_vocabulary_file(const std::string& path, const Vocabulary& vo
 Vocabulary load_vocabulary_file(const std::string& path, LocalFeatureOptions* features = nullptr);
 /// The same, shared: a process-wide cache keyed by the file (device, inode, size, mtime)
 /// and by content hash (weak pointers), so every map of one vocabulary in a process uses
-/// one copy, and a float32 file is memory-mapped once and used in place. Thread-safe.
+/// one copy, and a float32 file (or the codes of a pq one) is memory-mapped once and used in
+/// place. Thread-safe.
 std::shared_ptr<const Vocabulary> open_vocabulary_file(const std::string& path, LocalFeatureOptions* features = nullptr);
 /// Hash, path and size of a vocabulary file without decoding it (checks its CRCs).
 VocabularyFileRef vocabulary_file_ref(const std::string& path);

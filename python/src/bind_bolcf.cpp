@@ -193,7 +193,7 @@ CHANGEDET_PYTHON_BINDINGS(10, bolcf) {
           },
           py::arg("path"),
           "A vocabulary file shared by every map of the process that uses it (cached by file and content hash; "
-          "float32 files memory-mapped in place).")
+          "float32 files and the codes of pq16 / pq32 ones memory-mapped in place).")
       .def(
           "save_vocabulary_file",
           [](const Vocabulary& v, const std::string& path, const LocalFeatureOptions& features, const std::string& encoding) {
@@ -203,7 +203,7 @@ CHANGEDET_PYTHON_BINDINGS(10, bolcf) {
           },
           py::arg("path"), py::arg("features") = LocalFeatureOptions{}, py::arg("encoding") = "uint8",
           "Writes a vocabulary file (what `changedet vocab train` writes: words + the features they were trained on; "
-          "encoding 'uint8' or 'float32'); returns its content hash (16 hex digits), what maps built with it reference.")
+          "encoding 'uint8', 'float32', 'pq16' or 'pq32'); returns its content hash (16 hex digits), what maps built with it reference.")
       .def_property_readonly("hash", [](const Vocabulary& v) { return v.file().hash ? v.file().hash_hex() : std::string(); },
                              "Content hash of the vocabulary file it was opened from ('' when not from a file).")
       .def_property_readonly("file_path", [](const Vocabulary& v) { return v.file().path; })

@@ -4,11 +4,13 @@
 #include <limits>
 #include <chrono>
 #include <cmath>
+#include <cstring>
 #include <unordered_set>
 
 #include <opencv2/core/hal/hal.hpp>
 
 #include "changedet/bolcf.hpp"
+#include "pq.hpp"
 
 namespace changedet {
 
@@ -81,12 +83,32 @@ cv::Mat BolcfIndex::project_for_bounds(const cv::Mat& q) const {
   return out;
 }
 
-double BolcfIndex::exact_distance(const cv::Mat& q, const cv::Mat& qp, std::size_t entry, double stop_above) const {
+cv::Mat BolcfIndex::tables_for(const cv::Mat& q) const {
+  return vocab_->pq_subvectors() > 0 ? vocab_->pq_tables(q) : cv::Mat();
+}
+
+double BolcfIndex::exact_distance(const cv::Mat& q, const cv::Mat& qp, const cv::Mat& tables, std::size_t entry,
+                                  double stop_above) const {
   const auto& codes = codes_[entry];
-  const cv::Mat& ex = vocab_->exemplars();
-  const int dim = q.cols;
   const std::size_t m = codes.size();
   double sum = 0;
+  if (!tables.empty()) {
+    // Product quantization: the image's codes gathered once, then M table look-ups a word.
+    const int sub = vocab_->pq_subvectors();
+    thread_local std::vector<std::uint8_t> gathered;
+    gathered.resize(m * static_cast<std::size_t>(sub));
+    for (std::size_t i = 0; i < m; ++i) std::memcpy(&gathered[i * sub], vocab_->pq_codes(codes[i]), sub);
+    for (int f = 0; f < q.rows; ++f) {
+      const float* t = tables.ptr<float>(f);
+      float best = std::numeric_limits<float>::max();
+      for (std::size_t i = 0; i < m; ++i) best = std::min(best, pq::adc_sqr(t, &gathered[i * sub], sub));
+      sum += std::sqrt(static_cast<double>(best));
+      if (sum > stop_above) return sum;
+    }
+    return sum;
+  }
+  const cv::Mat& ex = vocab_->exemplars();
+  const int dim = q.cols;
   if (qp.empty()) {
     for (int f = 0; f < q.rows; ++f) {
       const float* p = q.ptr<float>(f);
@@ -136,7 +158,7 @@ double BolcfIndex::distance(const cv::Mat& descriptors, int frame) const {
   const auto it = entry_of_.find(frame);
   CHANGEDET_CHECK(it != entry_of_.end(), "BolcfIndex::distance: frame " << frame << " is not in the index");
   const cv::Mat q = descriptors.isContinuous() ? descriptors : descriptors.clone();
-  return exact_distance(q, project_for_bounds(q), it->second, std::numeric_limits<double>::infinity());
+  return exact_distance(q, project_for_bounds(q), tables_for(q), it->second, std::numeric_limits<double>::infinity());
 }
 
 std::vector<QueryResult> BolcfIndex::query(const cv::Mat& descriptors, int top_r,
@@ -159,6 +181,7 @@ std::vector<QueryResult> BolcfIndex::query(const cv::Mat& descriptors, const Que
   CHANGEDET_CHECK(cv::checkRange(descriptors), "BolcfIndex::query: descriptors hold NaN or Inf");
   const cv::Mat q = descriptors.isContinuous() ? descriptors : descriptors.clone();
   const cv::Mat qp = project_for_bounds(q);
+  const cv::Mat tables = tables_for(q);
   const std::size_t n_entries = frames_.size();
 
   // The mask is evaluated here, in the calling thread, once per frame.
@@ -180,7 +203,7 @@ std::vector<QueryResult> BolcfIndex::query(const cv::Mat& descriptors, const Que
     std::vector<double> dist(n_entries, std::numeric_limits<double>::infinity());
     cv::parallel_for_(cv::Range(0, static_cast<int>(n_entries)), [&](const cv::Range& rg) {
       for (int e = rg.start; e < rg.end; ++e)
-        if (ok[e]) dist[e] = exact_distance(q, qp, static_cast<std::size_t>(e), std::numeric_limits<double>::infinity());
+        if (ok[e]) dist[e] = exact_distance(q, qp, tables, static_cast<std::size_t>(e), std::numeric_limits<double>::infinity());
     });
     std::vector<QueryResult> all;
     all.reserve(searched);
@@ -232,7 +255,7 @@ std::vector<QueryResult> BolcfIndex::query(const cv::Mat& descriptors, const Que
       }
       if (i == limit) break;
       const std::uint32_t e = cand[i].second;
-      const double d = exact_distance(q, qp, e, worst);
+      const double d = exact_distance(q, qp, tables, e, worst);
       ++st.reranked;
       const QueryResult res{frames_[e], d};
       if (best.size() < r || better(res, best.back())) {

@@ -378,7 +378,7 @@ std::vector<std::uint8_t> MapVocabularyRef::to_bytes() const {
   w.put_u64(bytes);
   w.put_i32(words);
   w.put_i32(dimension);
-  w.put_u8(encoding == VocabularyEncoding::Uint8 ? 1 : 0);
+  w.put_u8(static_cast<std::uint8_t>(encoding));  // 0 float32, 1 uint8, 2 pq16, 3 pq32
   w.put_string(file_name);
   return w.take();
 }
@@ -393,8 +393,9 @@ MapVocabularyRef MapVocabularyRef::from_bytes(const std::uint8_t* data, std::siz
   ref.words = r.get_i32();
   ref.dimension = r.get_i32();
   const std::uint8_t enc = r.get_u8();
-  CHANGEDET_IO_CHECK(enc <= 1, context << ": vocabulary encoding " << int(enc));
-  ref.encoding = enc == 1 ? VocabularyEncoding::Uint8 : VocabularyEncoding::Float32;
+  CHANGEDET_IO_CHECK(enc <= static_cast<std::uint8_t>(VocabularyEncoding::Pq32),
+                     context << ": vocabulary encoding " << int(enc) << " (0 float32, 1 uint8, 2 pq16, 3 pq32 expected)");
+  ref.encoding = static_cast<VocabularyEncoding>(enc);
   ref.file_name = r.get_string();
   r.expect_end();
   CHANGEDET_IO_CHECK(ref.words >= 1 && ref.words <= Vocabulary::kMaxWords && ref.dimension >= 1 && ref.dimension <= 65536,
