@@ -2,8 +2,10 @@
 // process-wide sharing by content hash, maps that reference their vocabulary instead of
 // storing it (round trip, lookup beside the map, hash mismatch, missing file), the old
 // layout, and what 8-bit centroids cost in loop-closure localization on the simulator.
+#include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 
 #include "changedet/bolcf.hpp"
 #include "changedet/evaluation.hpp"
@@ -202,15 +204,176 @@ TEST_CASE("vocabulary file: the old layout (1) still loads, re-saves as it was, 
   CHECK(v.encode(c.ptr<float>(3)) == 2u);
   CHECK(v.to_bytes() == bytes);  // word numbers follow its node order: it keeps layout 1
   CHECK_THROWS_WITH(v.to_bytes(VocabularyEncoding::Uint8), Catch::Contains("re-train"));
+  CHECK_THROWS_WITH(v.to_bytes(VocabularyEncoding::Pq16), Catch::Contains("re-train"));
   auto future = bytes;
-  future[0] = 4;
+  future[0] = 5;
   CHECK_THROWS_WITH(Vocabulary::from_bytes(future.data(), future.size(), "map.cdmap: section 'bolcf.vocabulary'"),
-                    Catch::Contains("map.cdmap") && Catch::Contains("layout version 4") && Catch::Contains("newer"));
+                    Catch::Contains("map.cdmap") && Catch::Contains("layout version 5") && Catch::Contains("newer"));
+  // A word naming a first child: not what changedet wrote (it would not be written back as read).
+  auto odd = bytes;
+  odd[16 + 8] = 7;  // node 1 (a word): first child 7
+  CHECK_THROWS_WITH(Vocabulary::from_bytes(odd.data(), odd.size(), "old"), Catch::Contains("node 1 is a word"));
 }
 
-TEST_CASE("vocabulary file: 8-bit words give the float top-1 on the simulator's loop closures") {
+TEST_CASE("vocabulary file: pq16 / pq32 round trip (bytes -> file -> mapping) keeps the nearest words and the codes") {
+  // 3,000 words: above Vocabulary::kExactNearestWordsBelow, so the tree search is used.
+  VocabularyOptions o;
+  o.words = 3000;
+  o.branching = 16;
+  o.max_node_samples = 4000;
+  VocabularyStats st;
+  const Vocabulary v = Vocabulary::train(random_descriptors(6000, 128, 5), o, &st);
+  REQUIRE(v.size() > Vocabulary::kExactNearestWordsBelow);
+  const std::string dir = test::temp_dir("vocabulary_file_pq");
+  const cv::Mat probes = random_descriptors(40, 128, 9);
+  cv::Mat near(100, 128, CV_32F);
+  {
+    cv::RNG rng(10);
+    for (int i = 0; i < near.rows; ++i) {
+      cv::Mat noise(1, 128, CV_32F);
+      rng.fill(noise, cv::RNG::NORMAL, 0, 0.01);
+      cv::Mat r = near.row(i);
+      r = v.exemplars().row((i * 29) % v.size()) + noise;
+      r /= cv::norm(r);
+    }
+  }
+  int found_float = 0;
+  {
+    std::vector<std::uint32_t> wa;
+    std::vector<float> da;
+    v.nearest_words(near, 1, 512, wa, da, WordSearch::VocabularyTree);
+    for (int i = 0; i < near.rows; ++i) {
+      double best = 1e300;
+      for (int w = 0; w < v.size(); ++w) best = std::min(best, cv::norm(near.row(i), v.exemplars().row(w)));
+      found_float += best == Approx(da[static_cast<std::size_t>(i)]).epsilon(1e-5);
+    }
+  }
+  double err16 = 0, err32 = 0;
+  for (const VocabularyEncoding enc : {VocabularyEncoding::Pq16, VocabularyEncoding::Pq32}) {
+    const int m = enc == VocabularyEncoding::Pq16 ? 16 : 32;
+    const auto bytes = v.to_bytes(enc);
+    // Layout 4: header, u16 children a node, padding, u16 M, u16 256, 256 x D floats, M bytes a node.
+    const std::size_t nodes = static_cast<std::size_t>(st.nodes);
+    CHECK(bytes.size() == (16 + 2 * nodes + 3) / 4 * 4 + 4 + 256 * 128 * 4 + nodes * m);
+    CHECK(v.to_bytes(enc) == bytes);  // deterministic training
+    const Vocabulary mem = Vocabulary::from_bytes(bytes.data(), bytes.size(), "mem");
+    CHECK(mem.encoding() == enc);
+    CHECK(mem.pq_subvectors() == m);
+    CHECK(mem.bound_projection().basis.empty());
+    const std::string file = dir + "/" + to_string(enc) + ".vocab";
+    CHECK(save_vocabulary_file(file, v, LocalFeatureOptions{}, enc) == fnv1a64(bytes.data(), bytes.size()));
+    const auto mapped = open_vocabulary_file(file);
+    REQUIRE(mapped->encoding() == enc);
+    REQUIRE(mapped->size() == v.size());
+    // The same codes, words and distances from the mapping as from the bytes in memory.
+    for (int w = 0; w < v.size(); w += 97) CHECK(std::memcmp(mapped->pq_codes(w), mem.pq_codes(w), m) == 0);
+    CHECK(mapped->encode(probes) == mem.encode(probes));
+    for (const WordSearch ws : {WordSearch::VocabularyTree, WordSearch::Flann}) {
+      std::vector<std::uint32_t> wa, wb;
+      std::vector<float> da, db;
+      mapped->nearest_words(probes, 16, 512, wa, da, ws);
+      mem.nearest_words(probes, 16, 512, wb, db, ws);
+      if (ws == WordSearch::VocabularyTree) {  // (Debian's FLANN seeds its trees from std::random_device)
+        CHECK(wa == wb);
+        CHECK(da == db);
+      }
+      // ADC distances are the distances to the decoded words.
+      for (std::size_t i = 0; i < wa.size(); ++i)
+        CHECK(da[i] == Approx(cv::norm(probes.row(static_cast<int>(i / 16)), mapped->exemplars().row(static_cast<int>(wa[i]))))
+                           .epsilon(1e-4));
+    }
+    // Descriptors near words (as query features are): the tree search (best-bin-first, 512
+    // checks) finds the ADC-nearest word about as often as it finds the nearest float word.
+    const cv::Mat tables = mapped->pq_tables(near);
+    std::vector<std::uint32_t> wa;
+    std::vector<float> da;
+    mapped->nearest_words(near, 1, 512, wa, da, WordSearch::VocabularyTree);
+    int found = 0;
+    for (int i = 0; i < near.rows; ++i) {
+      float best = std::numeric_limits<float>::max();
+      for (int w = 0; w < v.size(); ++w) best = std::min(best, mapped->pq_distance_sqr(tables.ptr<float>(i), w));
+      found += std::sqrt(best) == Approx(da[static_cast<std::size_t>(i)]).epsilon(1e-6);
+    }
+    WARN(to_string(enc) << ": the tree search found the nearest word of " << found << " of " << near.rows
+                        << " descriptors near words (float words: " << found_float << ")");
+    CHECK(found >= found_float - near.rows / 10);
+    // Re-saving writes the same codebook and codes: the same file, the same hash.
+    const std::string again = dir + "/again.vocab";
+    CHECK(save_vocabulary_file(again, *mapped, LocalFeatureOptions{}, enc) == mapped->file().hash);
+    // Decoded to float32: the decoded words, exactly.
+    const auto f32 = mapped->to_bytes(VocabularyEncoding::Float32);
+    CHECK(cv::norm(Vocabulary::from_bytes(f32.data(), f32.size(), "f32").exemplars(), mapped->exemplars(), cv::NORM_INF) == 0);
+    // Quantization error of the words relative to their length.
+    double err = 0;
+    for (int w = 0; w < v.size(); ++w)
+      err += cv::norm(mapped->exemplars().row(w), v.exemplars().row(w)) / cv::norm(v.exemplars().row(w));
+    (m == 16 ? err16 : err32) = err / v.size();
+  }
+  WARN("3,000 random unit 128-D words: mean relative quantization error pq16 " << err16 << ", pq32 " << err32);
+  CHECK(err32 < err16);
+  CHECK(err16 < 0.5);
+  // A vocabulary of fewer than 256 rows per sub-space is coded without loss.
+  const Vocabulary tiny = small_vocabulary(40);
+  const auto tb = tiny.to_bytes(VocabularyEncoding::Pq16);
+  CHECK(cv::norm(Vocabulary::from_bytes(tb.data(), tb.size(), "tiny").exemplars(), tiny.exemplars(), cv::NORM_INF) == 0);
+}
+
+TEST_CASE("vocabulary file: damaged pq files give errors naming the problem") {
+  const Vocabulary v = small_vocabulary(60);
+  const auto bytes = v.to_bytes(VocabularyEncoding::Pq16);
+  const auto message = [](std::vector<std::uint8_t> b) {
+    return message_of([&] { Vocabulary::from_bytes(b.data(), b.size(), "city.vocab: section 'bolcf.vocabulary'"); });
+  };
+  // Where the codebook header sits: after the u16 children counts, padded to 4 bytes.
+  ByteReader r(bytes.data(), bytes.size(), "probe");
+  r.get_u32(), r.get_i32();
+  const std::size_t nodes = r.get_u64();
+  const std::size_t at = (16 + 2 * nodes + 3) / 4 * 4;
+  REQUIRE(bytes[at] == 16);
+  // Truncated (codes missing), or trailing bytes.
+  auto b = bytes;
+  b.resize(b.size() - 5);
+  CHECK_THAT(message(b), Catch::Contains("city.vocab") && Catch::Contains("codebook and codes") && Catch::Contains("expected"));
+  b = bytes;
+  b.push_back(0);
+  CHECK_THAT(message(b), Catch::Contains("codebook and codes"));
+  b = bytes;
+  b.resize(at + 1);
+  CHECK_THAT(message(b), Catch::Contains("city.vocab") && Catch::Contains("truncated"));
+  // Bad codebook sizes: sub-vectors, centroids, more sub-vectors than dimensions.
+  b = bytes;
+  b[at] = 12;
+  CHECK_THAT(message(b), Catch::Contains("12 sub-vectors") && Catch::Contains("16 or 32"));
+  b = bytes;
+  b[at + 2] = 128, b[at + 3] = 0;
+  CHECK_THAT(message(b), Catch::Contains("128 centroids") && Catch::Contains("256 expected"));
+  // A non-finite codebook value.
+  b = bytes;
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  std::memcpy(&b[at + 4 + 4 * 300], &nan, 4);
+  CHECK_THAT(message(b), Catch::Contains("codebook value 300") && Catch::Contains("dimension 1"));
+  // Too few dimensions for the sub-vectors, at saving and at reading.
+  VocabularyOptions o;
+  o.words = 8;
+  o.branching = 4;
+  const Vocabulary d8 = Vocabulary::train(random_descriptors(100, 8, 3), o);
+  CHECK_THROWS_WITH(d8.to_bytes(VocabularyEncoding::Pq16), Catch::Contains("pq16") && Catch::Contains("at least 16 dimensions"));
+  b = d8.to_bytes(VocabularyEncoding::Float32);
+  b[0] = 4;
+  CHECK_THROWS_AS(Vocabulary::from_bytes(b.data(), b.size(), "d8"), IoError);
+  // A truncated file: the container says so, naming the file.
+  const std::string dir = test::temp_dir("vocabulary_file_pq_bad");
+  save_vocabulary_file(dir + "/city.vocab", v, LocalFeatureOptions{}, VocabularyEncoding::Pq16);
+  fs::resize_file(dir + "/city.vocab", fs::file_size(dir + "/city.vocab") - 100);
+  CHECK_THROWS_WITH(open_vocabulary_file(dir + "/city.vocab"), Catch::Contains("city.vocab") && Catch::Contains("truncated"));
+  // Unknown encodings name the known ones.
+  CHECK_THROWS_WITH(vocabulary_encoding_from_string("pq8"), Catch::Contains("pq16") && Catch::Contains("pq32"));
+  CHECK(vocabulary_encoding_from_string("pq16") == VocabularyEncoding::Pq16);
+}
+
+TEST_CASE("vocabulary file: 8-bit and pq16 words give the float top-1 on the simulator's loop closures") {
   // The facade's loop (320x240, ~1.6 laps, tasks with exclusion 60). One vocabulary trained
-  // on the map's frames, stored as float32 and as uint8; each map indexed with its own file.
+  // on the map's frames, stored as float32, uint8 and pq16; each map indexed with its own file.
   const std::string& dataset = test::facade_dataset();
   const auto seq = Sequence::Open(dataset);
   const eval::TaskSet tasks = eval::TaskSet::Read(dataset + "/tasks.json");
@@ -219,33 +382,43 @@ TEST_CASE("vocabulary file: 8-bit words give the float top-1 on the simulator's 
   const BolcfOptions opts = loop_options();
   auto ex = LocalFeatureExtractor::Create(opts.features);
   const Vocabulary trained = train_vocabulary(*seq, *ex, opts.vocabulary);
-  save_vocabulary_file(dir + "/f.vocab", trained, opts.features, VocabularyEncoding::Float32);
-  save_vocabulary_file(dir + "/q.vocab", trained, opts.features, VocabularyEncoding::Uint8);
-  const BolcfLocalizer lf = BolcfLocalizer::build(*seq, opts, open_vocabulary_file(dir + "/f.vocab"));
-  const BolcfLocalizer lq = BolcfLocalizer::build(*seq, opts, open_vocabulary_file(dir + "/q.vocab"));
-  int same = 0, correct_f = 0, correct_q = 0;
+  const VocabularyEncoding encodings[] = {VocabularyEncoding::Float32, VocabularyEncoding::Uint8, VocabularyEncoding::Pq16};
+  std::vector<BolcfLocalizer> locs;
+  for (const VocabularyEncoding e : encodings) {
+    const std::string file = dir + "/" + to_string(e) + ".vocab";
+    save_vocabulary_file(file, trained, opts.features, e);
+    locs.push_back(BolcfLocalizer::build(*seq, opts, open_vocabulary_file(file)));
+    REQUIRE(locs.back().vocabulary().encoding() == e);
+  }
   const auto correct = [&](int frame, const eval::Task& t) {
     const Pose& qp = t.query_pose ? *t.query_pose : *seq->frame(static_cast<std::size_t>(t.query_frame)).pose;
     return (seq->frame(static_cast<std::size_t>(frame)).pose->center() - qp.center()).norm() <= 10.0;
   };
+  int same[3] = {0, 0, 0}, right[3] = {0, 0, 0};
   for (const auto& t : tasks.tasks) {
     const cv::Mat img = read_image_file(dataset + "/" + t.query, 1);
     QueryOptions q;
     q.exclude_frame = t.query_frame;
     q.exclusion = tasks.exclusion;
-    const auto a = lf.localize(img, q), b = lq.localize(img, q);
-    REQUIRE(!a.empty());
-    REQUIRE(!b.empty());
-    same += a[0].frame == b[0].frame;
-    correct_f += correct(a[0].frame, t);
-    correct_q += correct(b[0].frame, t);
+    std::vector<std::vector<QueryResult>> res;
+    for (const auto& l : locs) {
+      res.push_back(l.localize(img, q));
+      REQUIRE(!res.back().empty());
+    }
+    for (int e = 0; e < 3; ++e) {
+      same[e] += res[e][0].frame == res[0][0].frame;
+      right[e] += correct(res[e][0].frame, t);
+    }
   }
   const int n = static_cast<int>(tasks.tasks.size());
-  WARN("loop closures: " << n << " queries, top-1 correct float " << correct_f << ", uint8 " << correct_q
-                         << ", same top-1 frame " << same);
-  // Tolerance: the top-1 correctness differs by at most one query in 20 (and at most one
-  // query overall on small sets); the top-1 frame itself is the same in >= 80 % (near-ties
-  // between neighbouring frames may swap).
-  CHECK(std::abs(correct_f - correct_q) <= std::max(1, n / 20));
-  CHECK(same * 5 >= n * 4);
+  WARN("loop closures: " << n << " queries, top-1 correct float " << right[0] << ", uint8 " << right[1] << ", pq16 "
+                         << right[2] << "; same top-1 frame as float: uint8 " << same[1] << ", pq16 " << same[2]);
+  // Tolerance, for each quantized encoding: the top-1 correctness differs from the float
+  // one's by at most one query in 20 (and at most one query overall on small sets); the
+  // top-1 frame itself is the same in >= 80 % (near-ties between neighbouring frames may swap).
+  for (int e = 1; e < 3; ++e) {
+    INFO(to_string(encodings[e]));
+    CHECK(std::abs(right[0] - right[e]) <= std::max(1, n / 20));
+    CHECK(same[e] * 5 >= n * 4);
+  }
 }

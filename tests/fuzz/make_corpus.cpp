@@ -1,7 +1,7 @@
 // Writes the seed corpus of every fuzz target: `fuzz_make_corpus OUT_DIR` makes
 // OUT_DIR/<target>/ with valid inputs made by the project itself:
 //   map_file      a small simulated map, a vocabulary file, an empty map
-//   vocabulary_file  that map's vocabulary as 8-bit and float32 vocabulary files
+//   vocabulary_file  that map's vocabulary as 8-bit and float32 vocabulary files, small pq16 and pq32 ones
 //   map_sections  that map's sections as a section list (fuzz::make_section_list), whole
 //   map_load      and one section at a time
 //   json          the map's meta and extractor JSON, tasks.json, objects.json (excerpt)
@@ -158,6 +158,22 @@ void map_seeds(const std::string& work, const Sequence& seq) {
   save_vocabulary_file(work + "/vocab_f32.map", det.localizer().vocabulary(), det.localizer().extractor().options(),
                        VocabularyEncoding::Float32);
   put("vocabulary_file", "float32.vocab", read_text(work + "/vocab_f32.map"));
+  // Small product-quantized files: D = 16 (pq16) and D = 32 (pq32), so the codebooks (256 x D
+  // floats) stay 16 and 32 KB; 24 words under a tree of branching 4.
+  for (const int d : {16, 32}) {
+    cv::Mat train(200, d, CV_32F);
+    cv::RNG rng(20 + d);
+    rng.fill(train, cv::RNG::UNIFORM, 0.0, 1.0);
+    VocabularyOptions vo;
+    vo.words = 24;
+    vo.branching = 4;
+    vo.max_node_samples = 200;
+    const Vocabulary small = Vocabulary::train(train, vo);
+    const std::string name = d == 16 ? "pq16" : "pq32";
+    save_vocabulary_file(work + "/vocab_" + name + ".map", small, det.localizer().extractor().options(),
+                         d == 16 ? VocabularyEncoding::Pq16 : VocabularyEncoding::Pq32);
+    put("vocabulary_file", name + ".vocab", read_text(work + "/vocab_" + name + ".map"));
+  }
   MapFileWriter().write(work + "/empty.map");
   put("map_file", "empty.map", read_text(work + "/empty.map"));
   MapFileWriter w;
