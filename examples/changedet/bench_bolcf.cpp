@@ -140,78 +140,89 @@ BenchRow run(bool quick) {
 
 const RegisterBench reg("bolcf_query", run);
 
-// `bolcf_vocabulary_uint8` row: localize (index query) on one map of 10,000 images with the
-// same vocabulary read from its 8-bit file and from its float32 file, both opened shared
-// (open_vocabulary_file), the same queries in the same run; the note gives the file sizes,
-// the open times and how often the 8-bit top-1 / top-10 agree with the float one.
-BenchRow run_uint8(bool quick) {
+// `bolcf_vocabulary_uint8` and `bolcf_vocabulary_pq` rows: localize (index query) on one
+// map of 10,000 images with the same vocabulary read from two files of different encodings
+// (uint8 vs float32; pq16 vs uint8), both opened shared (open_vocabulary_file), the same
+// queries in the same run; the note gives the file sizes, the open times and how often the
+// tested encoding's top-1 / top-10 agree with the baseline's.
+BenchRow compare_encodings(bool quick, const char* name, VocabularyEncoding tested, VocabularyEncoding base) {
   Scene scene(quick ? 32 : 256, quick ? 64 : 256);
   const int per_image = 169, step = 17, images = quick ? 500 : 10000, queries = quick ? 3 : 30;
   VocabularyOptions vo;
   vo.words = scene.words();
   const Vocabulary trained = Vocabulary::train(scene.train, vo);
   const std::string dir = make_temp_dir("bench_vocabulary");
-  const std::string f8 = dir + "/uint8.vocab", f32 = dir + "/float32.vocab";
-  save_vocabulary_file(f8, trained, LocalFeatureOptions{}, VocabularyEncoding::Uint8);
-  save_vocabulary_file(f32, trained, LocalFeatureOptions{}, VocabularyEncoding::Float32);
+  const std::string ft = dir + "/" + to_string(tested) + ".vocab", fb = dir + "/" + to_string(base) + ".vocab";
   auto t0 = std::chrono::steady_clock::now();
-  const auto v8 = open_vocabulary_file(f8);
-  const double open8 = ms_since(t0);
+  save_vocabulary_file(ft, trained, LocalFeatureOptions{}, tested);
+  const double save_t = ms_since(t0);
+  save_vocabulary_file(fb, trained, LocalFeatureOptions{}, base);
   t0 = std::chrono::steady_clock::now();
-  const auto v32 = open_vocabulary_file(f32);
-  const double open32 = ms_since(t0);
+  const auto vt = open_vocabulary_file(ft);
+  const double open_t = ms_since(t0);
+  t0 = std::chrono::steady_clock::now();
+  const auto vb = open_vocabulary_file(fb);
+  const double open_b = ms_since(t0);
   std::vector<int> route(static_cast<std::size_t>(images) * step + per_image);
   for (auto& w : route) w = scene.rng.uniform(0, scene.words());
   // Each map is indexed with its own vocabulary's words.
-  BolcfIndex i8(v8), i32(v32);
-  const std::vector<std::uint32_t> w8 = v8->encode(scene.centres), w32 = v32->encode(scene.centres);
+  BolcfIndex it(vt), ib(vb);
+  const std::vector<std::uint32_t> wt = vt->encode(scene.centres), wb = vb->encode(scene.centres);
   for (int i = 0; i < images; ++i) {
-    std::vector<std::uint32_t> c8(per_image), c32(per_image);
+    std::vector<std::uint32_t> ct(per_image), cb(per_image);
     for (int j = 0; j < per_image; ++j) {
       const int w = route[static_cast<std::size_t>(i) * step + j];
-      c8[j] = w8[w];
-      c32[j] = w32[w];
+      ct[j] = wt[w];
+      cb[j] = wb[w];
     }
-    i8.add(i, c8);
-    i32.add(i, c32);
+    it.add(i, ct);
+    ib.add(i, cb);
   }
-  double ms8 = 0, ms32 = 0, overlap = 0;
-  int same_top1 = 0, top1_8 = 0, top1_32 = 0;
+  double ms_t = 0, ms_b = 0, overlap = 0;
+  int same_top1 = 0, top1_t = 0, top1_b = 0;
   for (int qi = 0; qi < queries; ++qi) {
     const int at = (qi * 7919 + 13) % images;
     const cv::Mat q = scene.query(route, at, per_image, step);
-    if (qi == 0) i8.query(q), i32.query(q);  // warm-up: the lower-bound projections
+    if (qi == 0) it.query(q), ib.query(q);  // warm-up: the lower-bound projections
     t0 = std::chrono::steady_clock::now();
-    const auto a = i8.query(q);
-    ms8 += ms_since(t0);
+    const auto a = it.query(q);
+    ms_t += ms_since(t0);
     t0 = std::chrono::steady_clock::now();
-    const auto b = i32.query(q);
-    ms32 += ms_since(t0);
+    const auto b = ib.query(q);
+    ms_b += ms_since(t0);
     same_top1 += !a.empty() && !b.empty() && a[0].frame == b[0].frame;
-    top1_8 += !a.empty() && std::abs(a[0].frame - at) <= 1;
-    top1_32 += !b.empty() && std::abs(b[0].frame - at) <= 1;
+    top1_t += !a.empty() && std::abs(a[0].frame - at) <= 1;
+    top1_b += !b.empty() && std::abs(b[0].frame - at) <= 1;
     overlap += BolcfIndex::recall(b, a);
   }
   std::error_code ec;
-  const auto b8 = std::filesystem::file_size(f8, ec), b32 = std::filesystem::file_size(f32, ec);
+  const auto bt = std::filesystem::file_size(ft, ec), bb = std::filesystem::file_size(fb, ec);
   std::filesystem::remove_all(dir, ec);
   BenchRow row;
-  row.name = "bolcf_vocabulary_uint8";
-  row.ms = ms8 / queries;
-  row.baseline = "the same vocabulary as float32";
-  row.baseline_ms = ms32 / queries;
+  row.name = name;
+  row.ms = ms_t / queries;
+  row.baseline = std::string("the same vocabulary as ") + to_string(base);
+  row.baseline_ms = ms_b / queries;
   std::ostringstream note;
-  note << trained.size() << " words x 128-D, " << images << " map images, " << queries << " queries: file " << b8
-       << " B (" << double(b8) / trained.size() << " B/word) vs " << b32 << " B (" << double(b32) / trained.size()
-       << " B/word); open " << open8 << " ms vs " << open32 << " ms (float32 used in place from the mapping); same top-1 "
-       << same_top1 << "/" << queries << ", top-1 correct " << top1_8 << " vs " << top1_32 << ", top-10 overlap "
-       << overlap / queries;
+  note << trained.size() << " words x 128-D, " << images << " map images, " << queries << " queries: " << to_string(tested)
+       << " file " << bt << " B (" << double(bt) / trained.size() << " B/word) vs " << to_string(base) << " " << bb << " B ("
+       << double(bb) / trained.size() << " B/word); written in " << save_t << " ms; open " << open_t << " ms vs " << open_b
+       << " ms; same top-1 " << same_top1 << "/" << queries << ", top-1 correct " << top1_t << " vs " << top1_b
+       << ", top-10 overlap " << overlap / queries;
   row.note = note.str();
-  std::cerr << "bolcf_vocabulary_uint8: " << note.str() << std::endl;
+  std::cerr << name << ": " << note.str() << std::endl;
   return row;
 }
 
+BenchRow run_uint8(bool quick) {
+  return compare_encodings(quick, "bolcf_vocabulary_uint8", VocabularyEncoding::Uint8, VocabularyEncoding::Float32);
+}
+BenchRow run_pq(bool quick) {
+  return compare_encodings(quick, "bolcf_vocabulary_pq", VocabularyEncoding::Pq16, VocabularyEncoding::Uint8);
+}
+
 const RegisterBench reg_uint8("bolcf_vocabulary_uint8", run_uint8);
+const RegisterBench reg_pq("bolcf_vocabulary_pq", run_pq);
 
 }  // namespace
 }  // namespace changedet::cli
