@@ -6,6 +6,7 @@
 #include <limits>
 
 #include <opencv2/core.hpp>
+#include <opencv2/core/hal/intrin.hpp>
 
 namespace changedet::pq {
 namespace {
@@ -13,28 +14,76 @@ namespace {
 constexpr int K = kCentroids;
 
 // Squared distances of x (n values) to the K centroids of a sub-space stored
-// dimension-major (cent[K * j + c]) into dist[K]. The inner loop runs over the centroids,
-// contiguous, so it vectorizes.
+// dimension-major (cent[K * j + c]) into dist[K]: 16 centroids at a time in four SIMD
+// registers (OpenCV's universal intrinsics), the n dimensions accumulated in them.
 inline void distances(const float* x, const float* cent, int n, float* dist) {
-  for (int c = 0; c < K; ++c) dist[c] = 0.f;
-  for (int j = 0; j < n; ++j) {
-    const float xj = x[j];
-    const float* cj = cent + static_cast<std::size_t>(K) * j;
-    for (int c = 0; c < K; ++c) {
-      const float d = xj - cj[c];
-      dist[c] += d * d;
+  static_assert(K % 16 == 0, "centroids in blocks of 16");
+  for (int c = 0; c < K; c += 16) {
+    cv::v_float32x4 a0 = cv::v_setzero_f32(), a1 = a0, a2 = a0, a3 = a0;
+    for (int j = 0; j < n; ++j) {
+      const cv::v_float32x4 xj = cv::v_setall_f32(x[j]);
+      const float* cj = cent + static_cast<std::size_t>(K) * j + c;
+      const cv::v_float32x4 d0 = xj - cv::v_load(cj), d1 = xj - cv::v_load(cj + 4), d2 = xj - cv::v_load(cj + 8),
+                            d3 = xj - cv::v_load(cj + 12);
+      a0 = cv::v_muladd(d0, d0, a0);
+      a1 = cv::v_muladd(d1, d1, a1);
+      a2 = cv::v_muladd(d2, d2, a2);
+      a3 = cv::v_muladd(d3, d3, a3);
     }
+    cv::v_store(dist + c, a0);
+    cv::v_store(dist + c + 4, a1);
+    cv::v_store(dist + c + 8, a2);
+    cv::v_store(dist + c + 12, a3);
   }
 }
 
-// The nearest centroid (the lowest index among ties) and its squared distance.
+// The nearest centroid (the lowest index among ties) and its squared distance: the
+// distances of 16 centroids at a time as above, compared in the registers.
 inline int nearest(const float* x, const float* cent, int n, float* dist, float& best) {
-  distances(x, cent, n, dist);
+  (void)dist;
+  cv::v_float32x4 best_d = cv::v_setall_f32(std::numeric_limits<float>::max());
+  cv::v_int32x4 best_i = cv::v_setzero_s32();
+  const cv::v_int32x4 four = cv::v_setall_s32(4);
+  cv::v_int32x4 index(0, 1, 2, 3);
+  for (int c = 0; c < K; c += 16) {
+    cv::v_float32x4 a0 = cv::v_setzero_f32(), a1 = a0, a2 = a0, a3 = a0;
+    for (int j = 0; j < n; ++j) {
+      const cv::v_float32x4 xj = cv::v_setall_f32(x[j]);
+      const float* cj = cent + static_cast<std::size_t>(K) * j + c;
+      const cv::v_float32x4 d0 = xj - cv::v_load(cj), d1 = xj - cv::v_load(cj + 4), d2 = xj - cv::v_load(cj + 8),
+                            d3 = xj - cv::v_load(cj + 12);
+      a0 = cv::v_muladd(d0, d0, a0);
+      a1 = cv::v_muladd(d1, d1, a1);
+      a2 = cv::v_muladd(d2, d2, a2);
+      a3 = cv::v_muladd(d3, d3, a3);
+    }
+    // Strict comparisons: a lane keeps its first minimum.
+    cv::v_float32x4 closer = a0 < best_d;
+    best_d = cv::v_select(closer, a0, best_d);
+    best_i = cv::v_select(cv::v_reinterpret_as_s32(closer), index, best_i);
+    index += four;
+    closer = a1 < best_d;
+    best_d = cv::v_select(closer, a1, best_d);
+    best_i = cv::v_select(cv::v_reinterpret_as_s32(closer), index, best_i);
+    index += four;
+    closer = a2 < best_d;
+    best_d = cv::v_select(closer, a2, best_d);
+    best_i = cv::v_select(cv::v_reinterpret_as_s32(closer), index, best_i);
+    index += four;
+    closer = a3 < best_d;
+    best_d = cv::v_select(closer, a3, best_d);
+    best_i = cv::v_select(cv::v_reinterpret_as_s32(closer), index, best_i);
+    index += four;
+  }
+  float d[4];
+  int i[4];
+  cv::v_store(d, best_d);
+  cv::v_store(i, best_i);
   int b = 0;
-  for (int c = 1; c < K; ++c)
-    if (dist[c] < dist[b]) b = c;
-  best = dist[b];
-  return b;
+  for (int l = 1; l < 4; ++l)
+    if (d[l] < d[b] || (d[l] == d[b] && i[l] < i[b])) b = l;
+  best = d[b];
+  return i[b];
 }
 
 // k-means of n points of `dsub` values (pts, row-major) into K centroids (cent, dsub x K,
@@ -49,15 +98,17 @@ void kmeans(const std::vector<float>& pts, int n, int dsub, std::uint64_t seed, 
     for (int c = 0; c < K; ++c) set_centroid(c, point(std::min(c, n - 1)));
     return;
   }
-  // k-means++ seeding: each next centroid drawn with probability proportional to the squared
-  // distance to the nearest one drawn so far.
+  // k-means++ seeding on at most 16 K evenly spaced points: each next centroid drawn with
+  // probability proportional to the squared distance to the nearest one drawn so far.
   cv::RNG rng(seed);
-  std::vector<double> d2(static_cast<std::size_t>(n), std::numeric_limits<double>::infinity());
-  set_centroid(0, point(rng.uniform(0, n)));
+  const int seeds = std::min(n, 16 * K), stride = n / seeds;
+  const auto seed_point = [&](int i) { return point(i * stride); };
+  std::vector<double> d2(static_cast<std::size_t>(seeds), std::numeric_limits<double>::infinity());
+  set_centroid(0, seed_point(rng.uniform(0, seeds)));
   for (int c = 1; c < K; ++c) {
     double total = 0;
-    for (int i = 0; i < n; ++i) {
-      const float* p = point(i);
+    for (int i = 0; i < seeds; ++i) {
+      const float* p = seed_point(i);
       double d = 0;
       for (int j = 0; j < dsub; ++j) {
         const double x = double(p[j]) - cent[static_cast<std::size_t>(K) * j + c - 1];
@@ -66,12 +117,12 @@ void kmeans(const std::vector<float>& pts, int n, int dsub, std::uint64_t seed, 
       d2[i] = std::min(d2[i], d);
       total += d2[i];
     }
-    int pick = c % n;  // every point on a centroid already: any point
+    int pick = c % seeds;  // every point on a centroid already: any point
     if (total > 0) {
       const double r = rng.uniform(0.0, 1.0) * total;
       double acc = 0;
-      pick = n - 1;
-      for (int i = 0; i < n; ++i) {
+      pick = seeds - 1;
+      for (int i = 0; i < seeds; ++i) {
         acc += d2[i];
         if (acc >= r && d2[i] > 0) {
           pick = i;
@@ -79,7 +130,7 @@ void kmeans(const std::vector<float>& pts, int n, int dsub, std::uint64_t seed, 
         }
       }
     }
-    set_centroid(c, point(pick));
+    set_centroid(c, seed_point(pick));
   }
   // Lloyd iterations.
   std::vector<int> label(static_cast<std::size_t>(n), -1);
@@ -93,7 +144,7 @@ void kmeans(const std::vector<float>& pts, int n, int dsub, std::uint64_t seed, 
       changed += l != label[i];
       label[i] = l;
     }
-    if (changed == 0) break;
+    if (changed * 1000 <= n) break;  // (nearly) converged: at most 0.1 % of the points moved
     std::fill(sum.begin(), sum.end(), 0.0);
     std::fill(count.begin(), count.end(), 0);
     for (int i = 0; i < n; ++i) {
