@@ -67,3 +67,26 @@ def test_wrong_vocabulary_names_both_files_and_hashes(city, tmp_path):
     assert str(d / "route.map") in msg and str(tmp_path / "city.vocab") in msg and h in msg and wrong in msg
     with pytest.raises(ValueError, match="encoding"):
         other.save_vocabulary_file(str(tmp_path / "x.vocab"), encoding="int4")
+
+
+def test_pq16_vocabulary_file_is_smaller_and_maps_like_the_float_one(city, tmp_path):
+    data, d, h = city
+    seq = cd.Sequence.open(str(data))
+    ex = cd.LocalFeatureExtractor.create()
+    desc = np.vstack([ex.extract(seq.load_image(i)).descriptors for i in range(0, len(seq), 5)])
+    o = cd.VocabularyOptions()
+    o.words = 3000
+    vocab, _ = cd.Vocabulary.train(desc, o)
+    hp = vocab.save_vocabulary_file(str(tmp_path / "city_pq.vocab"), encoding="pq16")
+    vocab.save_vocabulary_file(str(tmp_path / "city_u8.vocab"), encoding="uint8")
+    pq = cd.Vocabulary.open_file(str(tmp_path / "city_pq.vocab"))
+    assert pq.encoding == "pq16" and pq.hash == hp and len(pq) == len(vocab)
+    # 16 bytes a row against 136, beside the 256 x 128 float codebook.
+    assert os.path.getsize(tmp_path / "city_pq.vocab") - 256 * 128 * 4 < os.path.getsize(tmp_path / "city_u8.vocab") / 5
+    # The decoded words are near the float ones, and a word's own exemplar mostly encodes to it.
+    ex_pq = pq.exemplars
+    assert ex_pq.shape == vocab.exemplars.shape
+    err = np.linalg.norm(ex_pq - vocab.exemplars, axis=1) / np.linalg.norm(vocab.exemplars, axis=1)
+    assert err.mean() < 0.35
+    own = (pq.encode(ex_pq[:200]) == np.arange(200)).mean()
+    assert own >= 0.8  # (measured 0.90: the descent through quantized inner nodes may leave a word)
