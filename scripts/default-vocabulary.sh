@@ -7,7 +7,7 @@
 # Usage: bash scripts/default-vocabulary.sh [OUT]          (default: build/default.vocab)
 # Environment: BUILD_DIR (build), VOCAB_WORDS (262144: every training descriptor its own word), VOCAB_SEEDS ("2 3 4"; the demo is seed 1),
 #   VOCAB_FRAMES (300 per seed), VOCAB_REAL (1: include ../shared/data; 0: simulator and
-#   opencv-doc only, independent of the real-image evaluation sets), VOCAB_ENCODING (uint8),
+#   opencv-doc only, independent of the real-image evaluation sets), VOCAB_ENCODING (pq16; or uint8, float32, pq32),
 #   VOCAB_WORK (where the training images are made: $BUILD/default_vocab_data).
 # Maps built with `changedet map build --vocabulary OUT` reference the file (docs/bolcf.md).
 set -euo pipefail
@@ -19,7 +19,7 @@ WORDS=${VOCAB_WORDS:-262144}
 SEEDS=${VOCAB_SEEDS:-2 3 4}
 FRAMES=${VOCAB_FRAMES:-300}
 REAL=${VOCAB_REAL:-1}
-ENCODING=${VOCAB_ENCODING:-uint8}
+ENCODING=${VOCAB_ENCODING:-pq16}
 WORK=${VOCAB_WORK:-$BUILD/default_vocab_data}
 SHARED=${VOCAB_SHARED:-../shared/data}
 OPENCV_DOC=/usr/share/doc/opencv-doc/examples/data

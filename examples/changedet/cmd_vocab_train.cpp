@@ -25,7 +25,9 @@ int run(const Args& a) {
   BolcfOptions o = a.has("config") ? BolcfOptions::from_config_file(a.get("config")) : BolcfOptions{};
   if (a.has("words")) o.vocabulary.words = a.get_int("words");
   if (a.has("branching")) o.vocabulary.branching = a.get_int("branching");
-  VocabularyEncoding encoding = VocabularyEncoding::Uint8;
+  // pq16: 16 bytes a word, kept compressed in memory; same top-10 as uint8 on every set
+  // measured (docs/bolcf.md, "Product quantization").
+  VocabularyEncoding encoding = VocabularyEncoding::Pq16;
   try {
     o.vocabulary.check();
     if (a.has("encoding")) encoding = vocabulary_encoding_from_string(a.get("encoding"));
@@ -55,12 +57,12 @@ int run(const Args& a) {
 
 const Register reg({"vocab train",
                     "trains a BoLCF vocabulary on an independent image set",
-                    "--sequence DIR[,DIR...] --out FILE [--words N] [--branching B] [--encoding uint8|float32|pq16|pq32] [--config YAML] [--topic T]",
+                    "--sequence DIR[,DIR...] --out FILE [--words N] [--branching B] [--encoding pq16|pq32|uint8|float32] [--config YAML] [--topic T]",
                     {{"sequence", "DIR[,DIR...]", "training images: one or more sequences (folder, KITTI, Malaga, video or ROS bag), comma-separated", "", true},
                      {"out", "FILE", "vocabulary file to write (atomically)", "", true},
                      {"words", "N", "maximum number of words (2..1048576, SPEC default 2^20)", "", false},
                      {"branching", "B", "k-means branching factor (default 32)", "", false},
-                     {"encoding", "E", "centroid storage: uint8 (8 bits a dimension + per-word offset and scale), float32, or product quantization pq16 / pq32 (16 / 32 bytes a word, kept compressed in memory)", "uint8", false},
+                     {"encoding", "E", "centroid storage: product quantization pq16 / pq32 (16 / 32 bytes a word, kept compressed in memory), uint8 (8 bits a dimension + per-word offset and scale) or float32", "pq16", false},
                      {"config", "YAML", "options (a 'bolcf' mapping; see docs/bolcf.md)", "", false},
                      kTopicOption},
                     0,
