@@ -13,23 +13,31 @@ namespace {
 
 constexpr int K = kCentroids;
 
+// Squared distances of x (n values) to centroids c..c+15 of a sub-space stored
+// dimension-major (cent[K * j + c]), in four SIMD registers (OpenCV's universal intrinsics).
+inline void squared_distances16(const float* x, const float* cent, int n, int c, cv::v_float32x4& a0,
+                                cv::v_float32x4& a1, cv::v_float32x4& a2, cv::v_float32x4& a3) {
+  a0 = a1 = a2 = a3 = cv::v_setzero_f32();
+  for (int j = 0; j < n; ++j) {
+    const cv::v_float32x4 xj = cv::v_setall_f32(x[j]);
+    const float* cj = cent + static_cast<std::size_t>(K) * j + c;
+    const cv::v_float32x4 d0 = xj - cv::v_load(cj), d1 = xj - cv::v_load(cj + 4), d2 = xj - cv::v_load(cj + 8),
+                          d3 = xj - cv::v_load(cj + 12);
+    a0 = cv::v_muladd(d0, d0, a0);
+    a1 = cv::v_muladd(d1, d1, a1);
+    a2 = cv::v_muladd(d2, d2, a2);
+    a3 = cv::v_muladd(d3, d3, a3);
+  }
+}
+
 // Squared distances of x (n values) to the K centroids of a sub-space stored
 // dimension-major (cent[K * j + c]) into dist[K]: 16 centroids at a time in four SIMD
 // registers (OpenCV's universal intrinsics), the n dimensions accumulated in them.
 inline void distances(const float* x, const float* cent, int n, float* dist) {
   static_assert(K % 16 == 0, "centroids in blocks of 16");
   for (int c = 0; c < K; c += 16) {
-    cv::v_float32x4 a0 = cv::v_setzero_f32(), a1 = a0, a2 = a0, a3 = a0;
-    for (int j = 0; j < n; ++j) {
-      const cv::v_float32x4 xj = cv::v_setall_f32(x[j]);
-      const float* cj = cent + static_cast<std::size_t>(K) * j + c;
-      const cv::v_float32x4 d0 = xj - cv::v_load(cj), d1 = xj - cv::v_load(cj + 4), d2 = xj - cv::v_load(cj + 8),
-                            d3 = xj - cv::v_load(cj + 12);
-      a0 = cv::v_muladd(d0, d0, a0);
-      a1 = cv::v_muladd(d1, d1, a1);
-      a2 = cv::v_muladd(d2, d2, a2);
-      a3 = cv::v_muladd(d3, d3, a3);
-    }
+    cv::v_float32x4 a0, a1, a2, a3;
+    squared_distances16(x, cent, n, c, a0, a1, a2, a3);
     cv::v_store(dist + c, a0);
     cv::v_store(dist + c + 4, a1);
     cv::v_store(dist + c + 8, a2);
@@ -46,17 +54,8 @@ inline int nearest(const float* x, const float* cent, int n, float* dist, float&
   const cv::v_int32x4 four = cv::v_setall_s32(4);
   cv::v_int32x4 index(0, 1, 2, 3);
   for (int c = 0; c < K; c += 16) {
-    cv::v_float32x4 a0 = cv::v_setzero_f32(), a1 = a0, a2 = a0, a3 = a0;
-    for (int j = 0; j < n; ++j) {
-      const cv::v_float32x4 xj = cv::v_setall_f32(x[j]);
-      const float* cj = cent + static_cast<std::size_t>(K) * j + c;
-      const cv::v_float32x4 d0 = xj - cv::v_load(cj), d1 = xj - cv::v_load(cj + 4), d2 = xj - cv::v_load(cj + 8),
-                            d3 = xj - cv::v_load(cj + 12);
-      a0 = cv::v_muladd(d0, d0, a0);
-      a1 = cv::v_muladd(d1, d1, a1);
-      a2 = cv::v_muladd(d2, d2, a2);
-      a3 = cv::v_muladd(d3, d3, a3);
-    }
+    cv::v_float32x4 a0, a1, a2, a3;
+    squared_distances16(x, cent, n, c, a0, a1, a2, a3);
     // Strict comparisons: a lane keeps its first minimum.
     cv::v_float32x4 closer = a0 < best_d;
     best_d = cv::v_select(closer, a0, best_d);
