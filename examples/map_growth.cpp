@@ -5,9 +5,9 @@
 //
 // The frames beyond the real map's are synthetic: copies of its route whose word codes go
 // through a random permutation of the vocabulary per copy (the same number of words per
-// frame and the same word-frequency profile, different places). Queries are the real
-// map's keyframe images... not available from a map, so the query descriptors are the
-// map's own frames' words' exemplars plus noise (a revisit of the first copy). The map file
+// frame and the same word-frequency profile, different places). A map holds no images, so
+// the queries are revisits of real frames of the first copy: their words' exemplars plus
+// noise. The map file
 // bytes are measured on the real map per section kind and scaled per frame (every section
 // but the constant ones grows one record per frame or keyframe).
 #include <sys/resource.h>
@@ -75,9 +75,8 @@ int main(int argc, char** argv) {
     const std::size_t route = real.size();
     const MapFileReader reader(map_path);
     // Per-frame bytes of the real map by what grows: everything but the constant sections.
-    std::uint64_t file_bytes = reader.file_size(), section_bytes = 0, constant_bytes = 0, index_bytes = 0;
+    std::uint64_t file_bytes = reader.file_size(), constant_bytes = 0, index_bytes = 0;
     for (const auto& s : reader.sections()) {
-      section_bytes += s.size;
       if (s.name == "bolcf.index") index_bytes += s.size;
       else if (s.name == "meta" || s.name == "bolcf.extractor" || s.name == "bolcf.vocabulary_ref" ||
                s.name == "sbow.projection" || s.name == "motion_prior.vocabulary" || s.name.rfind("sbow.calibration", 0) == 0 ||
@@ -86,7 +85,6 @@ int main(int argc, char** argv) {
     }
     // The file header and section table grow with the section count (one per keyframe too).
     const double other_per_frame = static_cast<double>(file_bytes - constant_bytes - index_bytes) / route;
-    (void)section_bytes;
     std::cout << "real map: " << route << " frames, " << file_bytes << " B (constant sections " << constant_bytes
               << " B, bolcf.index " << index_bytes << " B, the rest " << std::fixed << std::setprecision(1)
               << other_per_frame << " B/frame); vocabulary " << vocab->size() << " words\n";
@@ -117,7 +115,6 @@ int main(int argc, char** argv) {
       const double rss0 = resident_mb();
       BolcfIndex index(vocab);
       std::vector<std::uint32_t> perm(static_cast<std::size_t>(vocab->size()));
-      const auto t0 = Clock::now();
       double add_ms = 0;
       for (int f = 0; f < n; ++f) {
         const std::size_t copy = static_cast<std::size_t>(f) / route, e = static_cast<std::size_t>(f) % route;
@@ -132,7 +129,6 @@ int main(int argc, char** argv) {
         index.add(f, codes);
         add_ms += ms_since(ta);
       }
-      (void)t0;
       const double rss1 = resident_mb();
       const std::size_t bytes = index.to_bytes().size();
       std::vector<double> ms;

@@ -57,22 +57,12 @@ inline int nearest(const float* x, const float* cent, int n, float* dist, float&
     cv::v_float32x4 a0, a1, a2, a3;
     squared_distances16(x, cent, n, c, a0, a1, a2, a3);
     // Strict comparisons: a lane keeps its first minimum.
-    cv::v_float32x4 closer = a0 < best_d;
-    best_d = cv::v_select(closer, a0, best_d);
-    best_i = cv::v_select(cv::v_reinterpret_as_s32(closer), index, best_i);
-    index += four;
-    closer = a1 < best_d;
-    best_d = cv::v_select(closer, a1, best_d);
-    best_i = cv::v_select(cv::v_reinterpret_as_s32(closer), index, best_i);
-    index += four;
-    closer = a2 < best_d;
-    best_d = cv::v_select(closer, a2, best_d);
-    best_i = cv::v_select(cv::v_reinterpret_as_s32(closer), index, best_i);
-    index += four;
-    closer = a3 < best_d;
-    best_d = cv::v_select(closer, a3, best_d);
-    best_i = cv::v_select(cv::v_reinterpret_as_s32(closer), index, best_i);
-    index += four;
+    for (const cv::v_float32x4& a : {a0, a1, a2, a3}) {
+      const cv::v_float32x4 closer = a < best_d;
+      best_d = cv::v_select(closer, a, best_d);
+      best_i = cv::v_select(cv::v_reinterpret_as_s32(closer), index, best_i);
+      index += four;
+    }
   }
   float d[4];
   int i[4];
