@@ -6,6 +6,7 @@
 # simulator is deterministic for a seed); maps are rebuilt unless REUSE_MAPS=1.
 #   bash scripts/quality.sh            # all sets (about an hour on 2 cores)
 #   SETS="pair640_s1 sbi_HighwayI" bash scripts/quality.sh
+#   BEFORE=1 bash scripts/quality.sh   # also the "before and after" table (twice the evaluations)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BUILD=${BUILD_DIR:-build}
@@ -60,3 +61,16 @@ for set in ${SETS:-$ALL}; do
   esac
 done
 $PY scripts/quality_table.py "$OUT"
+# BEFORE=1: the same build with the default scorer's newer parts off (chance correction,
+# registered reference images), on the same maps, into $OUT/before; then the comparison.
+if [ "${BEFORE:-0}" = 1 ]; then
+  mkdir -p "$OUT/before"
+  for set in ${SETS:-$ALL}; do
+    [ -f "$OUT/$set.json" ] || continue
+    scorers=$FEATURE_SCORERS; case $set in sbi_*) scorers=$scorers,median_background ;; esac
+    "$CLI" evaluate --dataset "$OUT/$set" --map "$OUT/$set.map" --scorers "$scorers" \
+      --set verified_chance_correction=0,registered_enabled=0 --json "$OUT/before/$set.json" >"$OUT/before/$set.txt" 2>/dev/null
+    echo "quality: $set before done"
+  done
+  $PY scripts/quality_compare.py "$OUT"
+fi

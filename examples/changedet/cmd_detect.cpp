@@ -10,6 +10,7 @@
 
 #include "changedet/changedet.hpp"
 #include "cli.hpp"
+#include "options_flags.hpp"
 #include "sequence_flags.hpp"
 
 namespace changedet::cli {
@@ -45,6 +46,11 @@ void put_detection(Json& out, const DetectionResult& r) {
   out["regions"] = regions;
   out["scorer"] = scorer_name(r.scorer);
   out["references"] = r.references;
+  // Reference images the default scorer registered onto the query (0: features alone).
+  if (r.scorer == Scorer::Verified) {
+    out["registered_references"] = r.registered_references;
+    if (r.registration_residual >= 0) out["registration_residual"] = r.registration_residual;
+  }
 }
 
 // [{frame, <key>}] of the first `most` (frame, value) pairs.
@@ -126,6 +132,7 @@ int run_stream(const Args& a, const ChangeDetector& det, const DetectOptions& op
 
 int run(const Args& a) {
   ChangeDetector det = ChangeDetector::load(a.get("map"), a.has("vocabulary") ? a.get("vocabulary") : std::string());
+  const StaleCalibrationNote stale_note(det, a.get("map"), "detect");
   if (a.has("top")) {
     const int r = a.get_int("top");
     if (r < 1) throw UsageError("--top must be >= 1, got " + std::to_string(r));

@@ -2,6 +2,7 @@
 #include <filesystem>
 #include <iomanip>
 #include <iostream>
+#include <memory>
 #include <sstream>
 
 #include "changedet/changedet.hpp"
@@ -44,9 +45,11 @@ int run(const Args& a) {
   if (a.has("vocabulary") && !a.has("map"))
     vocabulary = open_vocabulary_file(a.get("vocabulary"), &opt.bolcf.features);
   ChangeDetector det(opt);
+  std::unique_ptr<StaleCalibrationNote> stale_note;  // said when evaluate ends without an error
   if (a.has("map")) {
     det = ChangeDetector::load(a.get("map"), a.has("vocabulary") ? a.get("vocabulary") : std::string(),
                                custom ? std::optional<ChangeDetectorOptions>(opt) : std::nullopt);
+    stale_note = std::make_unique<StaleCalibrationNote>(det, a.get("map"), "evaluate");
   } else {
     const auto seq = Sequence::Open(dataset, sequence_options);
     if (vocabulary) det.set_vocabulary(vocabulary);

@@ -3,6 +3,7 @@
 #include <iostream>
 
 #include "changedet/bolcf.hpp"
+#include "changedet/changedet.hpp"
 #include "changedet/core.hpp"
 #include "changedet/image_difference.hpp"
 #include "cli.hpp"
@@ -43,6 +44,16 @@ int run(const Args& a) {
   out["parameters"] = meta.contains("parameters") ? meta.at("parameters") : Json::object();
   // A static camera's map holds its background model (docs/scoring.md, "Static cameras").
   out["background_model"] = map.has_section(imgdiff::BackgroundModel::kSection);
+  // The default scorer's calibration, and whether this build's scorer can use it.
+  if (map.has_section(sbow::ScoreCalibration::kSection)) {
+    const auto v = map.view(sbow::ScoreCalibration::kSection);
+    const auto c = sbow::ScoreCalibration::Read(v.data, v.size, path + ": section 'sbow.calibration'");
+    Json cj = Json::object();
+    cj["samples"] = c.samples();
+    cj["scorer_revision"] = c.scorer_revision();
+    cj["current"] = c.scorer_revision() == ChangeDetector::kVerifiedScorerRevision;
+    out["calibration"] = cj;
+  }
   // The vocabulary: stored in the map (its words) or referenced (hash + file name; the file's
   // bytes are separate from `bytes`). A referenced file is located and its hash checked.
   Json vocab = Json::object();
@@ -97,6 +108,15 @@ int run(const Args& a) {
               << " px (at 1024 px width)\n";
   if (out.at("background_model").as_bool())
     std::cout << "  background_model  yes (one static viewpoint: its per-pixel median and spread)\n";
+  if (out.contains("calibration")) {
+    const Json& c = out.at("calibration");
+    std::cout << "  calibration       " << c.at("samples").as_int() << " static scores, scorer revision "
+              << c.at("scorer_revision").as_int()
+              << (c.at("current").as_bool() ? "\n"
+                                            : " (this build's scorer is revision " +
+                                                  std::to_string(ChangeDetector::kVerifiedScorerRevision) +
+                                                  ": not used; rebuild the map to calibrate it again)\n");
+  }
   std::cout << "  sections:\n";
   for (const auto& s : map.sections())
     std::cout << "    " << std::left << std::setw(32) << s.name << std::right << std::setw(14) << s.size

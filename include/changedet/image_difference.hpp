@@ -33,6 +33,40 @@ cv::Mat to_grey(const cv::Mat& image, const char* what);
 cv::Mat flow_difference(const cv::Mat& query, const std::vector<cv::Mat>& references,
                         const DifferenceOptions& options = {});
 
+// ---- A moving camera's registered references (the default scorer) ----------------------
+
+struct RegisteredEvidenceOptions {
+  bool enabled = true;             ///< detect: on a moving camera whose reference images can be read
+  int references = 3;              ///< at most this many references (best first)
+  int working_width = 320;         ///< flow and differences at this width (the query's own when narrower)
+  double normalise_sigma = 6.0;    ///< local mean and contrast over a Gaussian of this (working pixels)
+  double contrast_floor = 4.0;     ///< grey levels added to the local contrast (flat areas stay flat)
+  double sigma = 3.0;              ///< smoothing of the normalised difference (working pixels)
+  float blob_threshold = 4.0f;     ///< change regions: connected pixels of evidence >= this
+  int blob_min_area = 16;          ///< and at least this many of them (pixels at the query's size)
+  double weight = 4.0;             ///< bits of score per unit of evidence (facade: score = verified + weight * evidence)
+  float max_evidence = 20.0f;      ///< evidence is clipped to [0, this] where it is added to a score
+  /// detect: the evidence is used only when the references explain the query this well: the
+  /// median over pixels of the normalised difference (the registration residual) at most
+  /// this (simulator pairs and loops measured 0.11-0.19 typically, KITTI frames 5+ m from
+  /// their references 0.19-0.39, day against night 0.39-0.43: docs/scoring.md).
+  double max_residual = 0.25;
+  void check() const;
+};
+
+/// Change evidence of a query against reference images of its place taken from elsewhere on
+/// the route (a moving camera; docs/scoring.md): each reference is registered onto the query
+/// by OpenCV's DIS optical flow (preset MEDIUM) at `working_width`; query and warped reference are
+/// each normalised by their local mean and contrast (so a darker, overcast or shadowed
+/// traversal of the same place is not a change); |difference| smoothed by `sigma`; the
+/// per-pixel minimum over references (a place one reference saw unoccluded is explained);
+/// then a robust z over the image: (d - median) / (1.4826 MAD). CV_32F at the query's size.
+/// References of another size are resized to the query's. Throws on no references or an
+/// unusable image. `residual` (when given) receives the median of the per-pixel minimum
+/// normalised difference before the z: how well the references explain the query (0 = exactly).
+cv::Mat registered_evidence(const cv::Mat& query, const std::vector<cv::Mat>& references,
+                            const RegisteredEvidenceOptions& options = {}, double* residual = nullptr);
+
 /// Per-pixel median of the frames' grey images (all one size; at least one).
 cv::Mat median_background(const std::vector<cv::Mat>& frames);
 

@@ -306,6 +306,10 @@ struct VerifiedScorerOptions {
   bool support_fill = true;        ///< missing neighbours count as the query's median (else: mean of those found); never for a static camera
   bool probes = true;              ///< detect: add_probe_points before scoring
   int max_probes = 4000;           ///< at most this many probe points per query
+  /// A feature's cost is said as the distance of one unrelated candidate that is as likely
+  /// as its best of n candidates (docs/scoring.md); never for a static camera.
+  bool chance_correction = true;
+  double chance_cap = 0.5;         ///< ... at most this quantile of the chance distribution
   double probe_spacing = 0.01;     ///< one point per cell of this * width and octave (query features first)
   double probe_inlier_share = 0.8; ///< probes from references with >= this share of the best one's inliers
   int probe_min_inliers = 30;      ///< ... and at least this many (and a moving camera)
@@ -383,7 +387,9 @@ class ScoreCalibration {
   static constexpr const char* kSection = "sbow.calibration";
   /// From the scores of static features (finite, at least 100). Keeps quantiles: every
   /// percentile, and in the upper tail every 0.1 % and 0.01 % where the sample holds 5 or more.
-  static ScoreCalibration FromScores(std::vector<float> scores);
+  /// `scorer_revision` names the scorer that made them (stored; a map's owner drops a
+  /// calibration of another revision rather than misread today's scores with it).
+  static ScoreCalibration FromScores(std::vector<float> scores, std::uint32_t scorer_revision = 1);
   /// IoError (naming `context`) on corrupt bytes.
   static ScoreCalibration Read(const std::uint8_t* data, std::size_t size, const std::string& context);
   std::vector<std::uint8_t> bytes() const;
@@ -392,12 +398,15 @@ class ScoreCalibration {
   /// stored quantiles; above the highest, 0.5 / samples (less than one in the sample).
   float false_alarm(float score) const;
   std::size_t samples() const { return samples_; }
+  /// The revision of the scorer whose scores made it (1 for calibrations of layout 1).
+  std::uint32_t scorer_revision() const { return scorer_revision_; }
   /// (level, score) pairs: level = share of the sample scoring below score; increasing.
   const std::vector<std::pair<float, float>>& quantiles() const { return quantiles_; }
 
  private:
   std::vector<std::pair<float, float>> quantiles_;
   std::size_t samples_ = 0;
+  std::uint32_t scorer_revision_ = 1;
 };
 
 // ---- Change regions --------------------------------------------------------------------

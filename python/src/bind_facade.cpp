@@ -44,6 +44,8 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
       .def_readwrite("regions", &ChangeDetectorOptions::regions)
       .def_readwrite("background", &ChangeDetectorOptions::background,
                      "a static camera's background model (BackgroundModelOptions)")
+      .def_readwrite("registered", &ChangeDetectorOptions::registered,
+                     "a moving camera's registered reference images (RegisteredEvidenceOptions)")
       .def_readwrite("calibration_keyframes", &ChangeDetectorOptions::calibration_keyframes,
                      "build_map calibrates the default scorer on this many keyframes (0: none)")
       .def_readwrite("calibration_references", &ChangeDetectorOptions::calibration_references,
@@ -134,6 +136,10 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
                                return l;
                              })
       .def_readonly("regions", &DetectionResult::regions, "change regions, best first (list of ChangeRegion)")
+      .def_readonly("registered_references", &DetectionResult::registered_references,
+                    "reference images the default scorer registered onto the query (0: the features alone)")
+      .def_readonly("registration_residual", &DetectionResult::registration_residual,
+                    "median normalised difference of query and registered references (-1: none registered)")
       .def_property_readonly("boxes",
                              [](const DetectionResult& r) {
                                py::array_t<float> a({static_cast<py::ssize_t>(r.regions.size()), py::ssize_t(4)});
@@ -242,7 +248,12 @@ CHANGEDET_PYTHON_BINDINGS(30, facade) {
             return d.calibration() ? std::make_shared<sbow::ScoreCalibration>(*d.calibration())
                                    : std::shared_ptr<sbow::ScoreCalibration>();
           },
-          "the default scorer's ScoreCalibration on this map (None for maps built without one)")
+          "the default scorer's ScoreCalibration on this map (None for maps built without one, or with a stale "
+          "one: stale_calibration_revision)")
+      .def_property_readonly("stale_calibration_revision", &ChangeDetector::stale_calibration_revision,
+                             "revision of the scorer that made a calibration load() left out (0: none)")
+      .def_readonly_static("scorer_revision", &ChangeDetector::kVerifiedScorerRevision,
+                           "this build's default scorer revision (a map's calibration must match it)")
       .def_property_readonly(
           "background_model",
           [](const ChangeDetector& d) {

@@ -34,6 +34,42 @@ CHANGEDET_PYTHON_BINDINGS(10, image_difference) {
                      "share of the evidence a cast shadow keeps (1 = no shadow rule)")
       .def("check", &BackgroundModelOptions::check);
 
+  using imgdiff::RegisteredEvidenceOptions;
+  py::class_<RegisteredEvidenceOptions>(m, "RegisteredEvidenceOptions",
+                                        "A moving camera's image evidence: reference images registered onto the query.")
+      .def(py::init<>())
+      .def_readwrite("enabled", &RegisteredEvidenceOptions::enabled, "detect uses it when the reference images can be read")
+      .def_readwrite("references", &RegisteredEvidenceOptions::references, "at most this many references, best first")
+      .def_readwrite("working_width", &RegisteredEvidenceOptions::working_width,
+                     "flow and differences at this width, pixels (the query's own when narrower)")
+      .def_readwrite("normalise_sigma", &RegisteredEvidenceOptions::normalise_sigma, "local normalisation window, working pixels")
+      .def_readwrite("contrast_floor", &RegisteredEvidenceOptions::contrast_floor, "grey levels added to the local contrast")
+      .def_readwrite("sigma", &RegisteredEvidenceOptions::sigma, "smoothing of the difference, working pixels")
+      .def_readwrite("blob_threshold", &RegisteredEvidenceOptions::blob_threshold, "regions: evidence at least this")
+      .def_readwrite("blob_min_area", &RegisteredEvidenceOptions::blob_min_area, "regions: at least this many pixels")
+      .def_readwrite("weight", &RegisteredEvidenceOptions::weight, "bits of score per unit of evidence")
+      .def_readwrite("max_evidence", &RegisteredEvidenceOptions::max_evidence, "evidence clipped to [0, this] in a score")
+      .def_readwrite("max_residual", &RegisteredEvidenceOptions::max_residual,
+                     "detect uses the evidence only when the registration residual is at most this")
+      .def("check", &RegisteredEvidenceOptions::check);
+  m.def(
+      "registered_evidence",
+      [](const py::array& query, const std::vector<py::array>& references, const RegisteredEvidenceOptions& options) {
+        const cv::Mat q = image_from_numpy(query, "registered_evidence: query");
+        std::vector<cv::Mat> refs;
+        for (const auto& r : references) refs.push_back(image_from_numpy(r, "registered_evidence: reference"));
+        cv::Mat z;
+        double residual = 0;
+        {
+          py::gil_scoped_release release;
+          z = imgdiff::registered_evidence(q, refs, options, &residual);
+        }
+        return py::make_tuple(mat_to_numpy(z), residual);
+      },
+      py::arg("query"), py::arg("references"), py::arg("options") = RegisteredEvidenceOptions{},
+      "(evidence, residual): float32 (H, W) change evidence of a query against reference images of its place "
+      "(robust z; moving camera) and the registration residual (median normalised difference)");
+
   py::class_<BackgroundModel, std::shared_ptr<BackgroundModel>>(
       m, "BackgroundModel", "Per-pixel median and spread of a static camera's map frames.")
       .def_static(

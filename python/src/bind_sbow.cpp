@@ -374,6 +374,8 @@ CHANGEDET_PYTHON_BINDINGS(10, sbow) {
       .def_readwrite("support_neighbours", &VerifiedScorerOptions::support_neighbours)
       .def_readwrite("support_weight", &VerifiedScorerOptions::support_weight)
       .def_readwrite("paper_weight", &VerifiedScorerOptions::paper_weight)
+      .def_readwrite("chance_correction", &VerifiedScorerOptions::chance_correction)
+      .def_readwrite("chance_cap", &VerifiedScorerOptions::chance_cap)
       .def_readwrite("probes", &VerifiedScorerOptions::probes)
       .def_readwrite("max_probes", &VerifiedScorerOptions::max_probes)
       .def_readwrite("probe_inlier_share", &VerifiedScorerOptions::probe_inlier_share)
@@ -430,11 +432,13 @@ CHANGEDET_PYTHON_BINDINGS(10, sbow) {
       });
   py::class_<ScoreCalibration, std::shared_ptr<ScoreCalibration>>(
       m, "ScoreCalibration", "How a map's static features score: score -> false-alarm rate.")
-      .def_static("from_scores", &ScoreCalibration::FromScores, py::arg("scores"),
+      .def_static("from_scores", &ScoreCalibration::FromScores, py::arg("scores"), py::arg("scorer_revision") = 1,
                   "from the scores of static features (at least 100)")
       .def("false_alarm", &ScoreCalibration::false_alarm, py::arg("score"),
            "share of static features scoring at least `score`")
       .def_property_readonly("samples", &ScoreCalibration::samples)
+      .def_property_readonly("scorer_revision", &ScoreCalibration::scorer_revision,
+                             "revision of the default scorer whose scores made it")
       .def_property_readonly("quantiles", &ScoreCalibration::quantiles, "(level, score) pairs, increasing")
       .def("__repr__", [](const ScoreCalibration& c) {
         return "<ScoreCalibration of " + std::to_string(c.samples()) + " static scores>";

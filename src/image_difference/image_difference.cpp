@@ -63,6 +63,95 @@ cv::Mat flow_difference(const cv::Mat& query, const std::vector<cv::Mat>& refere
   return best;
 }
 
+void RegisteredEvidenceOptions::check() const {
+  CHANGEDET_CHECK(references >= 1 && references <= 100, "RegisteredEvidenceOptions.references must be in [1, 100], got " << references);
+  CHANGEDET_CHECK(working_width >= 32 && working_width <= 16384,
+                  "RegisteredEvidenceOptions.working_width must be in [32, 16384] pixels, got " << working_width);
+  CHANGEDET_CHECK(std::isfinite(normalise_sigma) && normalise_sigma >= 0.5 && normalise_sigma <= 100,
+                  "RegisteredEvidenceOptions.normalise_sigma must be in [0.5, 100], got " << normalise_sigma);
+  CHANGEDET_CHECK(std::isfinite(contrast_floor) && contrast_floor >= 0.1 && contrast_floor <= 255,
+                  "RegisteredEvidenceOptions.contrast_floor must be in [0.1, 255] grey levels, got " << contrast_floor);
+  CHANGEDET_CHECK(std::isfinite(sigma) && sigma >= 0 && sigma <= 50, "RegisteredEvidenceOptions.sigma must be in [0, 50], got " << sigma);
+  CHANGEDET_CHECK(std::isfinite(blob_threshold) && blob_threshold > 0 && blob_threshold <= 1000,
+                  "RegisteredEvidenceOptions.blob_threshold must be in (0, 1000], got " << blob_threshold);
+  CHANGEDET_CHECK(blob_min_area >= 1 && blob_min_area <= 1000000,
+                  "RegisteredEvidenceOptions.blob_min_area must be in [1, 1e6] pixels, got " << blob_min_area);
+  CHANGEDET_CHECK(std::isfinite(weight) && weight >= 0 && weight <= 1000, "RegisteredEvidenceOptions.weight must be in [0, 1000], got " << weight);
+  CHANGEDET_CHECK(std::isfinite(max_evidence) && max_evidence > 0 && max_evidence <= 1000,
+                  "RegisteredEvidenceOptions.max_evidence must be in (0, 1000], got " << max_evidence);
+  CHANGEDET_CHECK(std::isfinite(max_residual) && max_residual > 0 && max_residual <= 100,
+                  "RegisteredEvidenceOptions.max_residual must be in (0, 100], got " << max_residual);
+}
+
+namespace {
+// (g - local mean) / (local contrast + floor), over a Gaussian window: what is left of a
+// place's look after its brightness and contrast.
+cv::Mat locally_normalised(const cv::Mat& grey8, double sigma, double floor) {
+  cv::Mat g, mean, sq, var;
+  grey8.convertTo(g, CV_32F);
+  cv::GaussianBlur(g, mean, cv::Size(), sigma, sigma, cv::BORDER_REPLICATE);
+  cv::GaussianBlur(g.mul(g), sq, cv::Size(), sigma, sigma, cv::BORDER_REPLICATE);
+  var = sq - mean.mul(mean);
+  cv::max(var, 0.0, var);
+  cv::Mat sd;
+  cv::sqrt(var, sd);
+  return (g - mean) / (sd + floor);
+}
+
+float median_of_mat(const cv::Mat& m32) {
+  std::vector<float> v(m32.begin<float>(), m32.end<float>());
+  if (v.empty()) return 0;
+  std::nth_element(v.begin(), v.begin() + v.size() / 2, v.end());
+  return v[v.size() / 2];
+}
+}  // namespace
+
+cv::Mat registered_evidence(const cv::Mat& query, const std::vector<cv::Mat>& references,
+                            const RegisteredEvidenceOptions& options, double* residual) {
+  options.check();
+  CHANGEDET_CHECK(!references.empty(), "registered_evidence: no reference images");
+  const cv::Mat q_full = to_grey(query, "registered_evidence: query");
+  // One working width for every image size: the smoothing and normalisation windows are in
+  // its pixels, and a 1024 px query costs what a 640 px one does.
+  const double scale = std::min(1.0, static_cast<double>(options.working_width) / q_full.cols);
+  const cv::Size work(std::max(16, static_cast<int>(std::lround(q_full.cols * scale))),
+                      std::max(16, static_cast<int>(std::lround(q_full.rows * scale))));
+  cv::Mat q;
+  if (work == q_full.size()) q = q_full;
+  else cv::resize(q_full, q, work, 0, 0, cv::INTER_AREA);
+  const cv::Mat qn = locally_normalised(q, options.normalise_sigma, options.contrast_floor);
+  cv::Mat best;
+  const std::size_t count = std::min<std::size_t>(references.size(), static_cast<std::size_t>(options.references));
+  for (std::size_t r = 0; r < count; ++r) {
+    cv::Mat ref = to_grey(references[r], "registered_evidence: reference");
+    if (ref.size() != work) cv::resize(ref, ref, work, 0, 0, ref.cols > work.width ? cv::INTER_AREA : cv::INTER_LINEAR);
+    // Flow from the query to the reference: query pixel p sees reference pixel p + flow(p).
+    cv::Ptr<cv::DISOpticalFlow> dis = cv::DISOpticalFlow::create(cv::DISOpticalFlow::PRESET_MEDIUM);
+    cv::Mat flow;
+    dis->calc(q, ref, flow);
+    cv::Mat map(work, CV_32FC2);
+    for (int y = 0; y < work.height; ++y) {
+      const cv::Point2f* f = flow.ptr<cv::Point2f>(y);
+      cv::Point2f* m = map.ptr<cv::Point2f>(y);
+      for (int x = 0; x < work.width; ++x) m[x] = cv::Point2f(x + f[x].x, y + f[x].y);
+    }
+    cv::Mat warped;
+    cv::remap(ref, warped, map, cv::noArray(), cv::INTER_LINEAR, cv::BORDER_REPLICATE);
+    cv::Mat d;
+    cv::absdiff(qn, locally_normalised(warped, options.normalise_sigma, options.contrast_floor), d);
+    if (options.sigma > 0) cv::GaussianBlur(d, d, cv::Size(), options.sigma, options.sigma, cv::BORDER_REPLICATE);
+    if (best.empty()) best = d;
+    else cv::min(best, d, best);
+  }
+  const float median = median_of_mat(best);
+  if (residual) *residual = median;
+  cv::Mat dev = cv::abs(best - median);
+  const float spread = std::max(1.4826f * median_of_mat(dev), 1e-6f);
+  cv::Mat z = (best - median) / spread;
+  if (z.size() != q_full.size()) cv::resize(z, z, q_full.size(), 0, 0, cv::INTER_LINEAR);
+  return z;
+}
+
 namespace {
 constexpr std::uint32_t kBackgroundLayout = 1;
 // The spread is stored as twice the median absolute deviation in one byte (MAD of grey

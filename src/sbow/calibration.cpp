@@ -8,11 +8,12 @@
 namespace changedet::sbow {
 
 namespace {
-constexpr std::uint32_t kCalibrationLayout = 1;
+// Layout 1: samples, quantiles. Layout 2 adds the scorer revision the scores came from.
+constexpr std::uint32_t kCalibrationLayout = 2;
 constexpr std::size_t kMinSamples = 100;
 }  // namespace
 
-ScoreCalibration ScoreCalibration::FromScores(std::vector<float> scores) {
+ScoreCalibration ScoreCalibration::FromScores(std::vector<float> scores, std::uint32_t scorer_revision) {
   CHANGEDET_CHECK(scores.size() >= kMinSamples,
                   "ScoreCalibration: needs at least " << kMinSamples << " scores, got " << scores.size());
   for (float s : scores) CHANGEDET_CHECK(std::isfinite(s), "ScoreCalibration: a score is not finite (" << s << ")");
@@ -35,6 +36,7 @@ ScoreCalibration ScoreCalibration::FromScores(std::vector<float> scores) {
   }
   // The maximum closes the table at level 1 - 0.5 / n.
   c.quantiles_.emplace_back(static_cast<float>(1 - 0.5 / n), scores.back());
+  c.scorer_revision_ = scorer_revision;
   return c;
 }
 
@@ -56,6 +58,7 @@ float ScoreCalibration::false_alarm(float score) const {
 std::vector<std::uint8_t> ScoreCalibration::bytes() const {
   ByteWriter w;
   w.put_u32(kCalibrationLayout);
+  w.put_u32(scorer_revision_);
   w.put_u64(samples_);
   w.put_u64(quantiles_.size());
   for (const auto& [p, v] : quantiles_) {
@@ -67,8 +70,13 @@ std::vector<std::uint8_t> ScoreCalibration::bytes() const {
 
 ScoreCalibration ScoreCalibration::Read(const std::uint8_t* data, std::size_t size, const std::string& context) {
   ByteReader r(data, size, context);
-  r.get_layout(kCalibrationLayout, "calibration");
+  const std::uint32_t layout = r.get_u32();
+  CHANGEDET_IO_CHECK(layout == 1 || layout == kCalibrationLayout,
+                     context << ": calibration layout " << layout
+                             << (layout > kCalibrationLayout ? " (a newer changedet wrote it)" : "")
+                             << "; this build reads layouts 1 and " << kCalibrationLayout);
   ScoreCalibration c;
+  c.scorer_revision_ = layout == 1 ? 1 : r.get_u32();
   c.samples_ = r.get_u64();
   CHANGEDET_IO_CHECK(c.samples_ >= kMinSamples && c.samples_ <= (std::uint64_t(1) << 40),
                      context << ": calibration from " << c.samples_ << " scores (at least " << kMinSamples << ")");

@@ -39,6 +39,8 @@ void VerifiedScorerOptions::check() const {
                   "VerifiedScorerOptions.ransac_iterations must be in [10, 100000], got " << ransac_iterations);
   CHANGEDET_CHECK(std::isfinite(paper_weight) && paper_weight >= 0 && paper_weight <= 10,
                   "VerifiedScorerOptions.paper_weight must be in [0, 10], got " << paper_weight);
+  CHANGEDET_CHECK(std::isfinite(chance_cap) && chance_cap > 0 && chance_cap <= 1,
+                  "VerifiedScorerOptions.chance_cap must be in (0, 1], got " << chance_cap);
   CHANGEDET_CHECK(probe_inlier_share >= 0 && probe_inlier_share <= 1,
                   "VerifiedScorerOptions.probe_inlier_share must be in [0, 1], got " << probe_inlier_share);
   CHANGEDET_CHECK(reference_inlier_share >= 0 && reference_inlier_share <= 1,
@@ -348,6 +350,48 @@ Geometry fit_geometry(const ImageFeatures& query, const std::vector<const ImageF
 
 namespace {
 
+// Distances between a query code and unrelated codes of B bits are Binomial(B, 1/2). The
+// smallest of n of them is <= d with probability p = 1 - (1 - F(d))^n; distance(d, n) is
+// the d' with F(d') = p (linear between integers in log F), at most the cap quantile's
+// distance and never below d.
+class ChanceEquivalent {
+ public:
+  ChanceEquivalent(int bits, double cap) : bits_(bits) {
+    if (cap <= 0) return;
+    log_cdf_.resize(static_cast<std::size_t>(bits) + 1);
+    double acc = -std::numeric_limits<double>::infinity();
+    for (int d = 0; d <= bits; ++d) {
+      const double log_pmf = std::lgamma(bits + 1.0) - std::lgamma(d + 1.0) - std::lgamma(bits - d + 1.0) - bits * std::log(2.0);
+      acc = std::max(acc, log_pmf) + std::log1p(std::exp(-std::abs(acc - log_pmf)));
+      log_cdf_[static_cast<std::size_t>(d)] = std::min(acc, 0.0);
+    }
+    cap_distance_ = invert(std::log(cap));
+  }
+  float distance(int d, std::size_t n) const {
+    if (log_cdf_.empty() || d < 0) return static_cast<float>(d);
+    const double f = std::exp(log_cdf_[static_cast<std::size_t>(std::min(d, bits_))]);
+    // log p = log(1 - (1 - f)^n), computed without cancellation for small f.
+    const double log_q = static_cast<double>(n) * std::log1p(-std::min(f, 1.0 - 1e-16));
+    if (!(log_q < 0)) return static_cast<float>(d);
+    const double log_p = std::log(-std::expm1(log_q));
+    // Only ever raised: a best already worse than the cap stays as it is.
+    return static_cast<float>(std::max<double>(d, std::min(invert(log_p), cap_distance_)));
+  }
+
+ private:
+  double invert(double log_p) const {
+    if (log_p <= log_cdf_[0]) return 0.0;
+    for (int d = 1; d <= bits_; ++d) {
+      const double hi = log_cdf_[static_cast<std::size_t>(d)], lo = log_cdf_[static_cast<std::size_t>(d) - 1];
+      if (log_p <= hi) return hi > lo ? d - 1 + (log_p - lo) / (hi - lo) : d;
+    }
+    return bits_;
+  }
+  int bits_;
+  std::vector<double> log_cdf_;
+  double cap_distance_ = 0;
+};
+
 // The verified score of every feature of `query`, with `geometry` fitted on its first
 // features (the query's own; probe points may follow).
 std::vector<FeatureScore> score_with_geometry(const ImageFeatures& query, Geometry geometry,
@@ -421,6 +465,8 @@ std::vector<FeatureScore> score_with_geometry(const ImageFeatures& query, Geomet
     ref_grid.emplace_back(ref.points, search_min);
   }
   std::vector<std::uint8_t> verified(n, 0);
+  const bool chance_correction = options.chance_correction;
+  const ChanceEquivalent chance_equivalent(bits, chance_correction ? options.chance_cap : 0.0);
   // Every reference with a model saw the query's place without moving: a static camera.
   bool static_camera = false;
   for (const Reference& ref : refs) {
@@ -441,12 +487,14 @@ std::vector<FeatureScore> score_with_geometry(const ImageFeatures& query, Geomet
       bool observed = false;
       const std::uint64_t* q = query.codes.row(i);
       per_ref.clear();
+      std::size_t candidates = 0;  // reference features the best one was chosen from
       for (std::size_t r = 0; r < m; ++r) {
         const Reference& ref = refs[r];
         if (ref.skip) continue;
         if (!ref.model) {
           const int d = best_d[i * m + r];
           if (d >= 0) observed = true;
+          if (d >= 0) candidates += ref.features->size();
           if (d >= 0 && d < best) {
             best = d;
             fs.reference = static_cast<int>(r);
@@ -482,6 +530,7 @@ std::vector<FeatureScore> score_with_geometry(const ImageFeatures& query, Geomet
           if (std::abs(ref.log2_scale[j] - qls[i] - ml) > options.scale_tolerance) return;
           if (ref.use_epipolar && epipolar_distance(ref.F, qpts[i], ref.points[j]) > 2 * epi_px) return;
           verified[i] = 1;
+          ++candidates;
           const int d = hamming_rows(q, rf.codes.row(j), words);
           best_here = std::min(best_here, d);
           if (d < best) {
@@ -498,6 +547,12 @@ std::vector<FeatureScore> score_with_geometry(const ImageFeatures& query, Geomet
       // their median explains a feature, not their minimum.
       if (static_camera && per_ref.size() >= 3) best = static_cast<int>(std::lround(median_of(per_ref)));
       cost[i] = static_cast<float>(best);
+      // The best of many candidates is close by chance: 500 unrelated codes of 128 bits
+      // hold one within 47 bits. The cost said as the distance of a single candidate that
+      // would be as likely under "nothing here matches", so a feature's cost means the same
+      // in a dense and in a sparse neighbourhood.
+      if (chance_correction && !static_camera && candidates > 1)
+        cost[i] = chance_equivalent.distance(best, candidates);
       fs.hamming = best;
       fs.unobserved = !observed;
     }

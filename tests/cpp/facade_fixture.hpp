@@ -88,10 +88,10 @@ inline const std::string& facade_map_path() {
     FileLock lock(facade_shared_root() + "/lock");
     if (std::filesystem::exists(p)) {
       try {
-        ChangeDetector::load(p);
-        return p;
+        // A map of an older build (unreadable, or calibrated by another scorer revision) is
+        // built again.
+        if (ChangeDetector::load(p).stale_calibration_revision() == 0) return p;
       } catch (const std::exception&) {
-        // A map from an older build: rebuild it.
       }
     }
     ChangeDetector det(facade_small_options());

@@ -679,7 +679,9 @@ TEST_CASE("bad input: ChangeDetector queries", "[bad_input][facade]") {
     const DetectionResult r = det.detect(query, all_out);
     REQUIRE(r.localization.empty());
     REQUIRE(r.references.empty());
-    REQUIRE(r.features.size() == base.features.size());
+    // The query's own points only: no probes and no image evidence without references.
+    REQUIRE(r.features.size() == det.extract_query(query).size());
+    REQUIRE(r.registered_references == 0);
     for (const auto& f : r.features) REQUIRE(f.likelihood == r.features.front().likelihood);
     REQUIRE(r.regions.empty());
     DetectOptions paper = all_out;
@@ -771,6 +773,23 @@ TEST_CASE("bad input: loading maps whose sections disagree", "[bad_input][facade
     w.write(path);
     return path;
   };
+  if (det.calibration()) {
+    // A calibration made by another revision of the default scorer (maps of an older build):
+    // the map loads without it (no false-alarm rates) instead of misreading today's scores.
+    REQUIRE(det.calibration()->scorer_revision() == ChangeDetector::kVerifiedScorerRevision);
+    std::vector<float> old_scores;
+    for (const auto& [level, score] : det.calibration()->quantiles()) old_scores.push_back(score);
+    while (old_scores.size() < 200) old_scores.push_back(old_scores.back());
+    const std::string p = rewrite("stale_calibration", sbow::ScoreCalibration::kSection,
+                                  sbow::ScoreCalibration::FromScores(old_scores, 1).bytes());
+    const ChangeDetector stale = ChangeDetector::load(p);
+    REQUIRE(stale.calibration() == nullptr);
+    REQUIRE(stale.stale_calibration_revision() == 1);
+    REQUIRE(det.stale_calibration_revision() == 0);
+    const DetectionResult r = stale.detect(cv::imread(det.frames()[det.keyframes()[1]].image_path));
+    REQUIRE(r.false_alarm.empty());
+    for (const auto& g : r.regions) REQUIRE(g.false_alarm == -1);
+  }
   {
     BolcfIndex idx(det.localizer().index().vocabulary_ptr());
     for (std::size_t i = 0; i < det.localizer().index().size(); ++i)

@@ -34,6 +34,57 @@ TEST_CASE("flow_difference registers the reference and finds the pasted square",
   REQUIRE_THROWS_WITH(imgdiff::flow_difference(query, {}), Catch::Contains("no reference"));
 }
 
+TEST_CASE("registered_evidence: a new object against shifted, darker references; unrelated references register badly",
+          "[image_difference]") {
+  cv::Mat query = scene(0, 0);
+  // The references saw the place from a few pixels away, under other light (darker, less contrast).
+  std::vector<cv::Mat> refs;
+  for (const auto& [dx, dy] : {std::pair{3, 2}, std::pair{-2, 3}}) {
+    cv::Mat r;
+    scene(dx, dy).convertTo(r, CV_8U, 0.6, 20);
+    refs.push_back(r);
+  }
+  cv::Mat patch(30, 30, CV_8U);
+  cv::RNG rng(99);
+  rng.fill(patch, cv::RNG::UNIFORM, 0, 255);  // a textured object, not a flat one
+  patch.copyTo(query(cv::Rect(100, 70, 30, 30)));
+  double residual = -1;
+  const cv::Mat z = imgdiff::registered_evidence(query, refs, {}, &residual);
+  REQUIRE(z.type() == CV_32F);
+  REQUIRE(z.size() == query.size());
+  const auto v = imgdiff::sample(z, {{115, 85}, {40, 40}, {200, 150}, {60, 140}});
+  INFO("inside " << v[0] << ", outside " << v[1] << " / " << v[2] << " / " << v[3] << ", residual " << residual);
+  REQUIRE(v[0] > 8);
+  for (int k = 1; k < 4; ++k) REQUIRE(v[k] < 3);
+  REQUIRE(residual < imgdiff::RegisteredEvidenceOptions{}.max_residual);
+  // The object is the highest blob of the evidence.
+  const auto blobs = imgdiff::change_blobs(z, 4.0f, 16);
+  REQUIRE(!blobs.empty());
+  REQUIRE(blobs[0].box.iou(Box(100, 70, 130, 100)) > 0.3);
+  // References of another place: nothing explains the query, the residual says so.
+  cv::Mat other(180, 240, CV_8U);
+  cv::RNG(5).fill(other, cv::RNG::UNIFORM, 0, 255);
+  cv::GaussianBlur(other, other, cv::Size(), 4.0);
+  cv::normalize(other, other, 0, 255, cv::NORM_MINMAX);
+  double bad_residual = -1;
+  imgdiff::registered_evidence(query, {other}, {}, &bad_residual);
+  INFO("unrelated residual " << bad_residual);
+  REQUIRE(bad_residual > 2 * residual);
+  REQUIRE(bad_residual > imgdiff::RegisteredEvidenceOptions{}.max_residual);
+  // Another size is resized to the query's; bad input throws with a message.
+  cv::Mat big;
+  cv::resize(refs[0], big, cv::Size(480, 360));
+  REQUIRE(imgdiff::registered_evidence(query, {big}).size() == query.size());
+  REQUIRE_THROWS_WITH(imgdiff::registered_evidence(query, {}), Catch::Contains("no reference"));
+  imgdiff::RegisteredEvidenceOptions o;
+  o.working_width = 8;
+  REQUIRE_THROWS_WITH(imgdiff::registered_evidence(query, refs, o), Catch::Contains("working_width"));
+  o = {};
+  o.max_residual = -1;
+  REQUIRE_THROWS_WITH(o.check(), Catch::Contains("max_residual"));
+  REQUIRE_THROWS_AS(imgdiff::registered_evidence(cv::Mat(), refs), std::invalid_argument);
+}
+
 TEST_CASE("median_background removes an object that moves through a static view", "[image_difference]") {
   const cv::Mat clean = scene(0, 0);
   std::vector<cv::Mat> frames;

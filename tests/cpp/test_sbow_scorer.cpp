@@ -328,8 +328,23 @@ TEST_CASE("ScoreCalibration: quantiles of static scores give false-alarm rates",
   REQUIRE(back.false_alarm(97.5f) == c.false_alarm(97.5f));
   for (std::size_t cut : {std::size_t(0), std::size_t(5), b.size() - 3})
     REQUIRE_THROWS_AS(sbow::ScoreCalibration::Read(b.data(), cut, "t"), IoError);
+  // Layout 2: u32 layout, u32 scorer revision, u64 samples, u64 count, then the quantiles.
+  REQUIRE(back.scorer_revision() == 1);
+  const auto revised = sbow::ScoreCalibration::FromScores(scores, 2);
+  const auto rb = revised.bytes();
+  REQUIRE(sbow::ScoreCalibration::Read(rb.data(), rb.size(), "t").scorer_revision() == 2);
+  // A layout 1 calibration (no revision field) still reads, as revision 1.
+  std::vector<std::uint8_t> v1(rb.begin(), rb.begin() + 4);
+  v1[0] = 1;
+  v1.insert(v1.end(), rb.begin() + 8, rb.end());
+  const auto old = sbow::ScoreCalibration::Read(v1.data(), v1.size(), "t");
+  REQUIRE(old.scorer_revision() == 1);
+  REQUIRE(old.quantiles() == revised.quantiles());
+  auto future = rb;
+  future[0] = 3;
+  REQUIRE_THROWS_WITH(sbow::ScoreCalibration::Read(future.data(), future.size(), "m.map"), Catch::Contains("newer"));
   auto swapped = b;  // two quantiles' scores exchanged: not increasing
-  std::swap_ranges(swapped.begin() + 20 + 4, swapped.begin() + 20 + 8, swapped.begin() + 20 + 8 + 4);
+  std::swap_ranges(swapped.begin() + 24 + 4, swapped.begin() + 24 + 8, swapped.begin() + 24 + 8 + 4);
   REQUIRE_THROWS_WITH(sbow::ScoreCalibration::Read(swapped.data(), swapped.size(), "m.map"), Catch::Contains("increasing"));
   REQUIRE_THROWS_WITH(sbow::ScoreCalibration::FromScores(std::vector<float>(99, 1.0f)), Catch::Contains("at least 100"));
   std::vector<float> bad(200, 1.0f);

@@ -93,6 +93,36 @@ TEST_CASE("score_verified scores the pasted patch above the static scene", "[sbo
   REQUIRE(in - out > lin - lout);
 }
 
+TEST_CASE("score_verified: the chance correction raises costs chosen from many candidates, never lowers one",
+          "[sbow][verified]") {
+  const Pair& p = pair();
+  VerifiedScorerOptions raw, corrected;
+  raw.chance_correction = false;
+  raw.support_weight = corrected.support_weight = 0;  // each feature's own cost
+  raw.paper_weight = corrected.paper_weight = 0;
+  const auto a = score_verified(p.query, {&p.reference}, nullptr, {}, raw);
+  const auto b = score_verified(p.query, {&p.reference}, nullptr, {}, corrected);
+  REQUIRE(a.size() == b.size());
+  int raised = 0;
+  for (std::size_t i = 0; i < a.size(); ++i) {
+    // The best of n >= 2 unrelated codes is likelier close than one: the corrected cost is
+    // never below the raw one, and never above chance (B / 2 with chance_cap 0.5).
+    REQUIRE(b[i].likelihood >= a[i].likelihood - 1e-4f);
+    REQUIRE(b[i].likelihood <= std::max(a[i].likelihood, p.query.codes.bits() / 2.0f) + 1e-4f);
+    REQUIRE(b[i].hamming == a[i].hamming);  // FeatureScore::hamming stays the raw distance
+    raised += b[i].likelihood > a[i].likelihood + 0.01f;
+  }
+  REQUIRE(raised > 0);
+  // The pasted patch still scores above the static scene, by at least as much.
+  const auto [in_a, out_a] = inside_outside(a);
+  const auto [in_b, out_b] = inside_outside(b);
+  INFO("raw " << in_a << " / " << out_a << ", corrected " << in_b << " / " << out_b);
+  REQUIRE(in_b - out_b > 10);
+  VerifiedScorerOptions bad;
+  bad.chance_cap = 0;
+  REQUIRE_THROWS_WITH(score_verified(p.query, {&p.reference}, nullptr, {}, bad), Catch::Contains("chance_cap"));
+}
+
 TEST_CASE("score_verified: no references, no features and bad input", "[sbow][verified]") {
   const Pair& p = pair();
   // Nothing to explain a feature: every one gets the same (chance) score, no error.

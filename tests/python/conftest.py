@@ -86,6 +86,14 @@ def small_map():
     data, path = root / "street", root / "street.map"
     with open(root / "lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
+        if (root / "DONE").exists():
+            # A map of an older build (unreadable, or calibrated by another scorer revision) is
+            # built again.
+            try:
+                if cd.ChangeDetector.load(str(path)).stale_calibration_revision != 0:
+                    (root / "DONE").unlink()
+            except Exception:
+                (root / "DONE").unlink()
         if not (root / "DONE").exists():
             o = cd.sim.Options()
             o.width, o.height = 320, 240

@@ -81,7 +81,8 @@ def test_regions_as_a_notebook_user_reads_them(loop, detector):
     assert r.region_scores.shape == (len(r.regions),)
     assert np.all(np.diff(r.region_scores) <= 0)
     for g, box in zip(r.regions, r.boxes):
-        assert g.features == len(g.members) >= 1
+        # an area of image evidence may hold none of the scored points (features == 0)
+        assert g.features == len(g.members)
         assert np.allclose(box, [g.box.x0, g.box.y0, g.box.x1, g.box.y1])
         assert 0 <= box[0] < box[2] <= img.shape[1] and 0 <= box[1] < box[3] <= img.shape[0]
         # every member of a region lies in its box
@@ -91,10 +92,10 @@ def test_regions_as_a_notebook_user_reads_them(loop, detector):
     assert r.false_alarm.dtype == np.float32 and r.false_alarm.shape == (len(r),)
     assert np.all((r.false_alarm > 0) & (r.false_alarm <= 1))
     for g in r.regions:
-        assert g.false_alarm == pytest.approx(min(r.false_alarm[i] for i in g.members))
+        assert g.false_alarm == pytest.approx(min((r.false_alarm[i] for i in g.members), default=1.0))
     confident = [g for g in r.regions if g.false_alarm <= 0.01]
     # away from the region peaks (which carry the region's bonus), a higher score is rarer
-    peaks = {max(g.members, key=lambda i: r.likelihood[i]) for g in r.regions}
+    peaks = {max(g.members, key=lambda i: r.likelihood[i]) for g in r.regions if g.members}
     rest = sorted((i for i in range(len(r)) if i not in peaks), key=lambda i: r.likelihood[i])
     assert all(r.false_alarm[a] >= r.false_alarm[b] for a, b in zip(rest, rest[1:]))
     assert all(g.false_alarm <= 0.01 for g in confident)
@@ -115,6 +116,41 @@ def test_regions_as_a_notebook_user_reads_them(loop, detector):
     rb = detector.detect(big, cd.DetectOptions())
     assert rb.image_size == (2 * img.shape[1], 2 * img.shape[0])
     assert rb.xy[:, 0].max() < big.shape[1] and rb.xy[:, 1].max() < big.shape[0]
+
+
+def test_registered_reference_images(loop, detector):
+    """A moving camera: the reference keyframes' images (read from the map's frame paths) are
+    registered onto the query; the result says how many and how well."""
+    _, _, img, opts = first_query(loop)
+    r = detector.detect(img, opts)
+    assert r.registration_residual > 0
+    if r.registration_residual <= detector.options.registered.max_residual:
+        assert 1 <= r.registered_references <= detector.options.registered.references
+    else:
+        assert r.registered_references == 0
+    # off: the features alone decide, and nothing is registered
+    opt = detector.options
+    opt.registered.enabled = False
+    detector.set_options(opt)
+    try:
+        r_off = detector.detect(img, opts)
+        assert r_off.registered_references == 0 and r_off.registration_residual == -1
+    finally:
+        opt.registered.enabled = True
+        detector.set_options(opt)
+    # the evidence itself, as a map over the query: high where the query differs
+    refs = [cd.Sequence.open(str(loop)).load_image(f) for f in r.references[:3]]
+    z, residual = cd.registered_evidence(img, refs)
+    assert z.dtype == np.float32 and z.shape == img.shape[:2]
+    # (the detector decodes the JPEGs to grey directly: a hair different from BGR then grey)
+    assert residual == pytest.approx(r.registration_residual, rel=0.01)
+    assert abs(float(np.median(z))) < 0.5  # a robust z: the median place is unchanged
+    with pytest.raises(ValueError, match="no reference"):
+        cd.registered_evidence(img, [])
+    bad = cd.RegisteredEvidenceOptions()
+    bad.working_width = 4
+    with pytest.raises(ValueError, match="working_width"):
+        cd.registered_evidence(img, refs, bad)
 
 
 def test_bad_images_raise_value_error(detector):

@@ -105,4 +105,50 @@ inline std::vector<sbow::ChangeRegion> blob_regions(const std::vector<imgdiff::C
   return regions;
 }
 
+/// Share of `inner`'s area inside `outer` (0 for an empty inner box).
+inline double nested_share(const Box& inner, const Box& outer) {
+  const double w = std::min(inner.x1, outer.x1) - std::max(inner.x0, outer.x0);
+  const double h = std::min(inner.y1, outer.y1) - std::max(inner.y0, outer.y0);
+  const double area = (inner.x1 - inner.x0) * (inner.y1 - inner.y0);
+  return w > 0 && h > 0 && area > 0 ? w * h / area : 0.0;
+}
+
+/// The regions of both lists as one list of changes, best first. In score order each region
+/// either joins one kept before it or is kept itself: a kept region lying inside it (at least
+/// `nested` of its area) takes its box, the outer extent of one change (a blob fragment of an
+/// object whose points span it, or grouped points on part of a textureless car's blob); one it
+/// lies inside takes its members; one it overlaps by IoU >= `overlap` makes it a duplicate.
+/// A kept region keeps its score (the better one's) and the union of the members.
+inline std::vector<sbow::ChangeRegion> merge_nested(std::vector<sbow::ChangeRegion> a,
+                                                    const std::vector<sbow::ChangeRegion>& b, double nested,
+                                                    double overlap) {
+  a.insert(a.end(), b.begin(), b.end());
+  std::stable_sort(a.begin(), a.end(),
+                   [](const sbow::ChangeRegion& x, const sbow::ChangeRegion& y) { return x.score > y.score; });
+  std::vector<sbow::ChangeRegion> kept;
+  const auto join = [](sbow::ChangeRegion& into, const sbow::ChangeRegion& from) {
+    into.members.insert(into.members.end(), from.members.begin(), from.members.end());
+    std::sort(into.members.begin(), into.members.end());
+    into.members.erase(std::unique(into.members.begin(), into.members.end()), into.members.end());
+    into.features = static_cast<int>(into.members.size());
+  };
+  for (auto& g : a) {
+    bool joined = false;
+    for (auto& k : kept) {
+      if (nested_share(k.box, g.box) >= nested) {
+        k.box = g.box;
+        join(k, g);
+      } else if (nested_share(g.box, k.box) >= nested) {
+        join(k, g);
+      } else if (g.box.iou(k.box) < overlap) {
+        continue;
+      }
+      joined = true;
+      break;
+    }
+    if (!joined) kept.push_back(std::move(g));
+  }
+  return kept;
+}
+
 }  // namespace changedet::facade_detail

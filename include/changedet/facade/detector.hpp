@@ -12,6 +12,7 @@
 #include <chrono>
 #include <cmath>
 #include <functional>
+#include <limits>
 #include <map>
 #include <memory>
 #include <optional>
@@ -145,6 +146,13 @@ struct DetectionResult {
   /// high (sbow::ScoreCalibration): a false-alarm rate, the same meaning on every query.
   /// Empty when the map has no calibration or the scorer is not the default.
   std::vector<float> false_alarm;
+  /// Verified scorer on a moving camera: reference images registered onto the query for its
+  /// image evidence (0: none could be read from the map's frame paths, or it is off).
+  int registered_references = 0;
+  /// Their registration residual: the median normalised difference between query and
+  /// registered references (-1: none registered). Above
+  /// ChangeDetectorOptions::registered.max_residual the image evidence is not used.
+  double registration_residual = -1;
 };
 
 /// Per map frame: what the map knows about it.
@@ -194,6 +202,7 @@ class ChangeDetector {
     keyframe_features_.clear();
     background_.reset();
     calibration_.reset();
+    stale_calibration_revision_ = 0;
     reader_.reset();
     // A build that throws (bad input, or a progress callback cancelling it) leaves no map.
     localizer_.reset();
@@ -403,7 +412,15 @@ class ChangeDetector {
   cv::Size image_size() const { return image_size_; }
   /// The static camera's background model, when the map is one static viewpoint (else null).
   std::shared_ptr<const imgdiff::BackgroundModel> background_model() const { return background_; }
-  /// The default scorer's calibration on this map (null for maps built without one).
+  /// The default scorer's revision: what a map's calibration must have been made by.
+  /// 1: the verified scorer of changedet 0.1's first maps; 2: chance-corrected costs and a
+  /// moving camera's registered reference images (docs/scoring.md).
+  static constexpr std::uint32_t kVerifiedScorerRevision = 2;
+  /// The revision of a calibration load() left out because another revision of the default
+  /// scorer made it (0: none was left out).
+  int stale_calibration_revision() const { return stale_calibration_revision_; }
+  /// The default scorer's calibration on this map (null for maps built without one, or with a
+  /// stale one: stale_calibration_revision).
   std::shared_ptr<const sbow::ScoreCalibration> calibration() const { return calibration_; }
 
   /// Top-R map frames (best first) for an image (gray or BGR uint8). Thread-safe.
@@ -495,13 +512,28 @@ class ChangeDetector {
   /// hold one point at each blob of background evidence, every score adds
   /// options().background.weight x the evidence at its point, and `blobs` (when given)
   /// receives the blobs, from which rank_regions makes the regions; without a model `blobs`
-  /// is left empty (nullopt).
+  /// is left empty (nullopt). On a moving camera (no model) the references' images, read from
+  /// the map's frame paths, are registered onto the query instead (options().registered,
+  /// imgdiff::registered_evidence) with the same use of their evidence, clipped to [0,
+  /// max_evidence]; `registered_references` receives how many were used (0: none could be
+  /// read, registered.enabled is off, or the registration residual, given to
+  /// `registration_residual` (-1: none computed), exceeds registered.max_residual: the
+  /// features alone decide). `added_evidence` receives the bits of image evidence added to
+  /// each point's score (empty without image evidence).
   sbow::VerifiedDetection verified_detection(const cv::Mat& image, const sbow::ImageFeatures& query,
                                              const std::vector<const sbow::ImageFeatures*>& refs,
                                              bool use_motion_prior = true,
-                                             std::optional<std::vector<imgdiff::ChangeBlob>>* blobs = nullptr) const {
+                                             std::optional<std::vector<imgdiff::ChangeBlob>>* blobs = nullptr,
+                                             int* registered_references = nullptr,
+                                             double* registration_residual = nullptr,
+                                             std::vector<float>* added_evidence = nullptr) const {
     require_map("verified_detection");
-    return verified_detection_with(background_.get(), image, query, refs, use_motion_prior, blobs);
+    Registration reg;
+    sbow::VerifiedDetection vd = verified_detection_with(background_.get(), image, query, refs, use_motion_prior, blobs,
+                                                         nullptr, &reg, nullptr, added_evidence);
+    if (registered_references) *registered_references = reg.references;
+    if (registration_residual) *registration_residual = reg.residual;
+    return vd;
   }
 
   /// Scores extracted query features against loaded reference keyframes with `scorer`
@@ -540,16 +572,40 @@ class ChangeDetector {
   /// named once, before any second feature of a region (features keep their order; only
   /// likelihoods change).
   /// `blobs` (the verified scorer's on a map with a background model, see
-  /// verified_detection) make the verified scorer's regions instead of grouping the points.
+  /// verified_detection) make the verified scorer's regions instead of grouping the points;
+  /// a moving camera's (registered references) make regions beside the grouped points, which
+  /// are grouped by their scores less `added_evidence` (the image evidence verified_detection
+  /// added to each).
   static constexpr float kRegionPeakBonus = 1000.0f;
+  /// A moving camera's regions of the two sources are one change when one lies inside the
+  /// other by at least kRegionNested of its area, or they overlap by IoU >= kRegionOverlap.
+  static constexpr double kRegionNested = 0.5;
+  static constexpr double kRegionOverlap = 0.3;
   std::vector<sbow::ChangeRegion> rank_regions(std::vector<sbow::FeatureScore>& scores, Scorer scorer,
                                                bool has_references,
-                                               const std::vector<imgdiff::ChangeBlob>* blobs = nullptr) const {
+                                               const std::vector<imgdiff::ChangeBlob>* blobs = nullptr,
+                                               const std::vector<float>* added_evidence = nullptr) const {
     if (!has_references) return {};
     std::vector<sbow::ChangeRegion> regions;
     if (scorer == Scorer::Verified) {
-      regions = blobs ? facade_detail::blob_regions(*blobs, scores, options_.background.weight)
-                      : sbow::group_regions(scores, image_size_, options_.regions);
+      if (blobs && background_) {
+        regions = facade_detail::blob_regions(*blobs, scores, options_.background.weight);
+      } else if (blobs) {
+        // A moving camera: the points are grouped by their own evidence (the image's would
+        // link a change to the flow's errors around it into one large box), each group then
+        // scored by its best member's full score; the blobs of the image evidence find what
+        // has few points (a textureless car). One list of changes from both: merge_nested.
+        std::vector<sbow::FeatureScore> own = scores;
+        if (added_evidence && added_evidence->size() == scores.size())
+          for (std::size_t i = 0; i < own.size(); ++i) own[i].likelihood -= (*added_evidence)[i];
+        std::vector<sbow::ChangeRegion> grouped = sbow::group_regions(own, image_size_, options_.regions);
+        for (auto& g : grouped)
+          for (int i : g.members) g.score = std::max(g.score, scores[static_cast<std::size_t>(i)].likelihood);
+        regions = facade_detail::merge_nested(facade_detail::blob_regions(*blobs, scores, options_.registered.weight),
+                                              grouped, kRegionNested, kRegionOverlap);
+      } else {
+        regions = sbow::group_regions(scores, image_size_, options_.regions);
+      }
       for (const auto& g : regions) {
         if (g.members.empty()) continue;
         int peak = g.members.front();
@@ -805,8 +861,12 @@ class ChangeDetector {
     }
     if (reader->has_section(sbow::ScoreCalibration::kSection)) {
       const auto cv = reader->view(sbow::ScoreCalibration::kSection);
-      d.calibration_ = std::make_shared<const sbow::ScoreCalibration>(sbow::ScoreCalibration::Read(
+      auto calibration = std::make_shared<const sbow::ScoreCalibration>(sbow::ScoreCalibration::Read(
           cv.data, cv.size, path + ": section '" + sbow::ScoreCalibration::kSection + "'"));
+      // A calibration of another revision of the default scorer would misread its scores:
+      // the map is used without one (map info says so; rebuilding the map calibrates again).
+      if (calibration->scorer_revision() == kVerifiedScorerRevision) d.calibration_ = std::move(calibration);
+      else d.stale_calibration_revision_ = static_cast<int>(calibration->scorer_revision());
     }
     d.reader_ = std::move(reader);
     return d;
@@ -830,15 +890,17 @@ class ChangeDetector {
     // The verified scorer also looks where the references expect structure (probe points);
     // the paper's scorers keep SPEC.md's points.
     std::optional<std::vector<imgdiff::ChangeBlob>> blobs;
+    std::vector<float> added;  // image evidence in each score
     if (r.scorer == Scorer::Verified) {
-      sbow::VerifiedDetection vd = verified_detection(work, query, refs, options.use_motion_prior, &blobs);
+      sbow::VerifiedDetection vd = verified_detection(work, query, refs, options.use_motion_prior, &blobs,
+                                                      &r.registered_references, &r.registration_residual, &added);
       r.features = std::move(vd.scores);
       r.verified_stats = vd.stats;
     } else {
       r.features = score_features(query, refs, r.scorer, options.use_motion_prior, &r.score_stats, &r.verified_stats);
     }
     if (r.scorer == Scorer::Verified) r.false_alarm = false_alarms(r.features);
-    r.regions = rank_regions(r.features, r.scorer, !refs.empty(), blobs ? &*blobs : nullptr);
+    r.regions = rank_regions(r.features, r.scorer, !refs.empty(), blobs ? &*blobs : nullptr, &added);
     set_region_false_alarms(r.regions, r.false_alarm);
     to_query_pixels(image.size(), r.features, r.regions);
     r.ms["score"] = t.lap();
@@ -1089,26 +1151,98 @@ class ChangeDetector {
   std::shared_ptr<sbow::KeyframeStore> store_;
   std::shared_ptr<const imgdiff::BackgroundModel> background_;
   std::shared_ptr<const sbow::ScoreCalibration> calibration_;
+  int stale_calibration_revision_ = 0;
+
+  // Image evidence of the default scorer beside the features: a static camera's background
+  // model, else (a moving camera) the references' images registered onto the query.
+  struct ImageEvidence {
+    cv::Mat map;            // CV_32F, the image's size
+    float blob_threshold = 0;
+    int blob_min_area = 1;
+    double weight = 0;      // bits per unit of evidence
+    float max_evidence = std::numeric_limits<float>::infinity();
+    int registered_references = 0;
+  };
+  // What image_evidence found out about registering the references (a moving camera).
+  struct Registration {
+    int references = 0;   // images registered and used (0: none read, off, or residual too high)
+    double residual = -1; // median normalised difference (-1: not registered)
+  };
+  // The reference keyframes' images as the map's frames name them (grey; at most
+  // options_.registered.references, best first); those that cannot be read are left out.
+  std::vector<cv::Mat> reference_images(const std::vector<const sbow::ImageFeatures*>& refs) const {
+    std::vector<cv::Mat> out;
+    for (const sbow::ImageFeatures* r : refs) {
+      if (static_cast<int>(out.size()) >= options_.registered.references) break;
+      if (r->frame < 0 || r->frame >= static_cast<int>(frames_.size())) continue;
+      const std::string& path = frames_[static_cast<std::size_t>(r->frame)].image_path;
+      if (path.empty()) continue;
+      cv::Mat img;
+      try {
+        img = cv::imread(path, cv::IMREAD_GRAYSCALE);
+      } catch (const cv::Exception&) {
+        continue;
+      }
+      if (!img.empty()) out.push_back(std::move(img));
+    }
+    return out;
+  }
+  std::optional<ImageEvidence> image_evidence(const imgdiff::BackgroundModel* background, const cv::Mat& image,
+                                              const std::vector<const sbow::ImageFeatures*>& refs,
+                                              const std::vector<cv::Mat>* given_images,
+                                              Registration* registration = nullptr) const {
+    if (refs.empty()) return std::nullopt;
+    ImageEvidence ev;
+    if (background) {
+      if (!options_.background.enabled) return std::nullopt;
+      ev.map = background->evidence(image, options_.background);
+      ev.blob_threshold = options_.background.blob_threshold;
+      ev.blob_min_area = options_.background.blob_min_area;
+      ev.weight = options_.background.weight;
+      return ev;
+    }
+    if (!options_.registered.enabled) return std::nullopt;
+    std::vector<cv::Mat> images = given_images ? *given_images : reference_images(refs);
+    if (images.empty()) return std::nullopt;
+    double residual = 0;
+    ev.map = imgdiff::registered_evidence(image, images, options_.registered, &residual);
+    if (registration) registration->residual = residual;
+    // References that do not explain the query (too far, another season or time of day):
+    // their differences are everywhere, and the features alone decide.
+    if (!(residual <= options_.registered.max_residual)) return std::nullopt;
+    ev.blob_threshold = options_.registered.blob_threshold;
+    ev.blob_min_area = options_.registered.blob_min_area;
+    ev.weight = options_.registered.weight;
+    ev.max_evidence = options_.registered.max_evidence;
+    ev.registered_references = std::min(static_cast<int>(images.size()), options_.registered.references);
+    if (registration) registration->references = ev.registered_references;
+    return ev;
+  }
 
   // verified_detection with the given background model (null: none); calibrate passes each
-  // keyframe the model of the other frames. `point_evidence` (when given) receives the
-  // background evidence at each scored point (left empty without a model).
+  // keyframe the model of the other frames, and on a moving camera its neighbours' images
+  // (`given_images`). `point_evidence` (when given) receives the background evidence at each
+  // scored point (left empty without a model).
   sbow::VerifiedDetection verified_detection_with(const imgdiff::BackgroundModel* background, const cv::Mat& image,
                                                   const sbow::ImageFeatures& query,
                                                   const std::vector<const sbow::ImageFeatures*>& refs,
                                                   bool use_motion_prior,
                                                   std::optional<std::vector<imgdiff::ChangeBlob>>* blobs,
-                                                  std::vector<float>* point_evidence = nullptr) const {
+                                                  std::vector<float>* point_evidence = nullptr,
+                                                  Registration* registration = nullptr,
+                                                  const std::vector<cv::Mat>* given_images = nullptr,
+                                                  std::vector<float>* added_evidence = nullptr) const {
     sbow::ScorerOptions so = options_.scorer;
     so.use_motion_prior = so.use_motion_prior && use_motion_prior && prior_ != nullptr;
     if (blobs) blobs->reset();
     if (point_evidence) point_evidence->clear();
-    if (!background || !options_.background.enabled || refs.empty())
+    if (registration) *registration = Registration{};
+    if (added_evidence) added_evidence->clear();
+    const std::optional<ImageEvidence> ev = image_evidence(background, image, refs, given_images, registration);
+    if (!ev)
       return sbow::detect_verified(image, query, refs, *extractor_, so.use_motion_prior ? prior_.get() : nullptr, so,
                                    options_.verified);
-    const cv::Mat evidence = background->evidence(image, options_.background);
-    std::vector<imgdiff::ChangeBlob> found =
-        imgdiff::change_blobs(evidence, options_.background.blob_threshold, options_.background.blob_min_area);
+    std::vector<imgdiff::ChangeBlob> found = imgdiff::change_blobs(ev->map, ev->blob_threshold, ev->blob_min_area);
     const std::vector<Keypoint> peaks = facade_detail::blob_peak_keypoints(found, image.size());
     const sbow::ImageFeatures points = facade_detail::with_points(query, image, peaks, *extractor_);
     sbow::VerifiedDetection vd = sbow::detect_verified(image, points, refs, *extractor_,
@@ -1116,11 +1250,15 @@ class ChangeDetector {
     vd.probes += peaks.size();
     std::vector<cv::Point2f> at;
     for (const auto& k : vd.points.keypoints) at.emplace_back(k.x, k.y);
-    const std::vector<float> e = imgdiff::sample(evidence, at);
-    for (std::size_t i = 0; i < vd.scores.size(); ++i)
-      vd.scores[i].likelihood += static_cast<float>(options_.background.weight * e[i]);
+    const std::vector<float> e = imgdiff::sample(ev->map, at);
+    if (added_evidence) added_evidence->assign(vd.scores.size(), 0.0f);
+    for (std::size_t i = 0; i < vd.scores.size(); ++i) {
+      const float add = static_cast<float>(ev->weight * std::clamp(e[i], 0.0f, ev->max_evidence));
+      vd.scores[i].likelihood += add;
+      if (added_evidence) (*added_evidence)[i] = add;
+    }
     if (blobs) *blobs = std::move(found);
-    if (point_evidence) *point_evidence = e;
+    if (point_evidence && background) *point_evidence = e;
     return vd;
   }
 
@@ -1164,10 +1302,17 @@ class ChangeDetector {
       for (const auto& [dist, f] : by_distance) loaded.push_back(keyframe_features(f));
       std::vector<const sbow::ImageFeatures*> refs;
       for (const auto& l : loaded) refs.push_back(&l);
+      // A moving camera's keyframe is compared with its neighbours' images, as a query is.
+      std::vector<cv::Mat> neighbour_images;
+      if (!background_ && options_.registered.enabled)
+        for (const auto& [dist, f] : by_distance) {
+          if (static_cast<int>(neighbour_images.size()) >= options_.registered.references) break;
+          neighbour_images.push_back(sequence.load_image(static_cast<std::size_t>(f), cv::IMREAD_GRAYSCALE));
+        }
       std::vector<float> evidence;
-      const sbow::VerifiedDetection vd = verified_detection_with(held_out ? &*held_out : background_.get(), image,
-                                                                 keyframe_features(kfs[pos]), refs, true, nullptr,
-                                                                 &evidence);
+      const sbow::VerifiedDetection vd = verified_detection_with(
+          held_out ? &*held_out : background_.get(), image, keyframe_features(kfs[pos]), refs, true, nullptr, &evidence,
+          nullptr, background_ ? nullptr : &neighbour_images);
       // On a static camera the points on the frame's own moving objects (evidence at or above
       // the blob threshold) are left out; the rest of a blob's box stays, as a query's points
       // beside an object (its shadow, its blurred edge) count as static against the ground truth.
@@ -1176,7 +1321,8 @@ class ChangeDetector {
     }
     report(progress, "calibration", count, count);
     if (scores.size() < 100) return nullptr;
-    return std::make_shared<const sbow::ScoreCalibration>(sbow::ScoreCalibration::FromScores(std::move(scores)));
+    return std::make_shared<const sbow::ScoreCalibration>(
+        sbow::ScoreCalibration::FromScores(std::move(scores), kVerifiedScorerRevision));
   }
 };
 

@@ -487,7 +487,9 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
     const auto tv = std::chrono::steady_clock::now();
     const cv::Mat work = detector.to_map_size(img);
     std::optional<std::vector<imgdiff::ChangeBlob>> blobs;
-    sbow::VerifiedDetection verified = detector.verified_detection(work, q, ref_features, true, &blobs);
+    std::vector<float> added_evidence;
+    sbow::VerifiedDetection verified =
+        detector.verified_detection(work, q, ref_features, true, &blobs, nullptr, nullptr, &added_evidence);
     const double verified_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - tv).count();
     const sbow::ImageFeatures& points = verified.points;
     probe_counts[ti] = verified.probes;
@@ -532,7 +534,8 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
         }
       }
       std::vector<sbow::ChangeRegion> regions = detector.rank_regions(
-          sc, grouping, !ref_features.empty(), grouping == Scorer::Verified && blobs ? &*blobs : nullptr);
+          sc, grouping, !ref_features.empty(), grouping == Scorer::Verified && blobs ? &*blobs : nullptr,
+          grouping == Scorer::Verified ? &added_evidence : nullptr);
       detector.to_query_pixels(img.size(), sc, regions);
       run.features[ti] = eval_detail::to_scored(sc);
       run.regions[ti] = eval_detail::to_scored(regions);

@@ -76,6 +76,10 @@ struct ChangeDetectorOptions {
   /// static viewpoint, kept in the map, and then part of the default scorer's evidence and
   /// the source of its change regions (docs/scoring.md, "Static cameras").
   imgdiff::BackgroundModelOptions background;
+  /// A moving camera's image evidence: the reference keyframes' images (read from the map's
+  /// frame paths) registered onto the query, part of the default scorer's evidence and the
+  /// source of its change regions (docs/scoring.md, "Registered references").
+  imgdiff::RegisteredEvidenceOptions registered;
   /// build_map calibrates the default scorer on this many of its keyframes (0: no
   /// calibration), each against its calibration_references nearest other keyframes.
   int calibration_keyframes = 24;
@@ -105,6 +109,7 @@ struct ChangeDetectorOptions {
     verified.check();
     regions.check();
     background.check();
+    registered.check();
     CHANGEDET_CHECK(calibration_keyframes >= 0 && calibration_keyframes <= 100000,
                     "calibration_keyframes must be in [0, 100000], got " << calibration_keyframes);
     CHANGEDET_CHECK(calibration_references >= 1 && calibration_references <= 100,
@@ -150,7 +155,9 @@ struct ChangeDetectorOptions {
 /// support_weight), region_<field> (min_score, link, box_margin) and the static camera's
 /// calibration_keyframes, calibration_references, background_<field> (enabled, frames, max_typical_difference, max_side, noise_floor, sigma,
 /// blob_threshold, blob_min_area, weight, shadow_min_ratio, shadow_max_ratio,
-/// shadow_correlation, shadow_weight). Throws
+/// shadow_correlation, shadow_weight), the moving camera's registered_<field> (enabled,
+/// references, working_width, normalise_sigma, contrast_floor, sigma, blob_threshold, blob_min_area,
+/// weight, max_evidence, max_residual) and verified_chance_correction / verified_chance_cap. Throws
 /// std::invalid_argument naming the key or value.
 inline void set_option(ChangeDetectorOptions& o, const std::string& key, const std::string& value) {
   const auto number = [&]() {
@@ -223,6 +230,8 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
   else if (key == "verified_support_neighbours") o.verified.support_neighbours = integer();
   else if (key == "verified_support_weight") o.verified.support_weight = number();
   else if (key == "verified_paper_weight") o.verified.paper_weight = number();
+  else if (key == "verified_chance_correction") o.verified.chance_correction = flag();
+  else if (key == "verified_chance_cap") o.verified.chance_cap = number();
   else if (key == "region_min_z") o.regions.min_z = static_cast<float>(number());
   else if (key == "region_min_score") o.regions.min_score = static_cast<float>(number());
   else if (key == "region_link") o.regions.link = number();
@@ -230,6 +239,17 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
   else if (key == "calibration_keyframes") o.calibration_keyframes = integer();
   else if (key == "calibration_references") o.calibration_references = integer();
   else if (key == "background_enabled") o.background.enabled = flag();
+  else if (key == "registered_enabled") o.registered.enabled = flag();
+  else if (key == "registered_references") o.registered.references = integer();
+  else if (key == "registered_working_width") o.registered.working_width = integer();
+  else if (key == "registered_normalise_sigma") o.registered.normalise_sigma = number();
+  else if (key == "registered_contrast_floor") o.registered.contrast_floor = number();
+  else if (key == "registered_sigma") o.registered.sigma = number();
+  else if (key == "registered_blob_threshold") o.registered.blob_threshold = static_cast<float>(number());
+  else if (key == "registered_blob_min_area") o.registered.blob_min_area = integer();
+  else if (key == "registered_weight") o.registered.weight = number();
+  else if (key == "registered_max_evidence") o.registered.max_evidence = static_cast<float>(number());
+  else if (key == "registered_max_residual") o.registered.max_residual = number();
   else if (key == "background_frames") o.background.frames = integer();
   else if (key == "background_max_typical_difference") o.background.max_typical_difference = number();
   else if (key == "background_max_side") o.background.max_side = integer();
