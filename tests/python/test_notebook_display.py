@@ -82,7 +82,9 @@ def test_detection_result_displays_as_its_overlay(detection):
     assert (over[diff] == display.REGION_COLOUR).all(axis=1).any()
     near = np.zeros_like(diff)  # the best five boxes (outlined in black) and their rank labels
     for g in r.regions[:5]:
-        near[max(0, int(g.box.y0) - 3):int(g.box.y1) + 3, max(0, int(g.box.x0) - 3):int(g.box.x1) + 3] = True
+        x0, y0 = max(0, int(g.box.x0) - 3), max(0, int(g.box.y0) - 3)
+        near[y0:int(g.box.y1) + 3, x0:int(g.box.x1) + 3] = True
+        near[y0:y0 + 24, x0:x0 + 24] = True  # the label starts inside the box and may run past a small one
     assert (diff & near).sum() > 0.95 * diff.sum()
     assert f"{len(r.regions)} regions" in text and f"scorer {r.scorer}" in text
     # Without its image (a result kept without it) the display falls back to the text repr.
