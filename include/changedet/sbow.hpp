@@ -364,17 +364,20 @@ ImageFeatures add_probe_points(const cv::Mat& image, const ImageFeatures& query,
 /// What detect_verified returns: the points scored and their scores.
 struct VerifiedDetection {
   ImageFeatures points;              ///< the query's features, then its probe points
-  std::size_t probes = 0;            ///< probe points appended
+  std::size_t probes = 0;            ///< probe points (and extra points) appended
   std::vector<FeatureScore> scores;  ///< one per point
   VerifiedScoreStats stats;
 };
 
 /// add_probe_points (when options.probes) then score_verified, fitting the references'
 /// geometry once on the query's own features (what the facade's detect does).
+/// `extra_points` (e.g. the peaks of image evidence) are described with the probes, in one
+/// pass over the image, and scored after them (VerifiedDetection::probes counts both).
 VerifiedDetection detect_verified(const cv::Mat& image, const ImageFeatures& query,
                                   const std::vector<const ImageFeatures*>& references, const FeatureExtractor& extractor,
                                   const MotionAnomalyTest* prior, const ScorerOptions& paper_options = {},
-                                  const VerifiedScorerOptions& options = {});
+                                  const VerifiedScorerOptions& options = {},
+                                  const std::vector<Keypoint>& extra_points = {});
 
 // ---- Calibration: what a score means ---------------------------------------------------
 

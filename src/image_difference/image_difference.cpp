@@ -120,29 +120,36 @@ cv::Mat registered_evidence(const cv::Mat& query, const std::vector<cv::Mat>& re
   if (work == q_full.size()) q = q_full;
   else cv::resize(q_full, q, work, 0, 0, cv::INTER_AREA);
   const cv::Mat qn = locally_normalised(q, options.normalise_sigma, options.contrast_floor);
-  cv::Mat best;
   const std::size_t count = std::min<std::size_t>(references.size(), static_cast<std::size_t>(options.references));
-  for (std::size_t r = 0; r < count; ++r) {
-    cv::Mat ref = to_grey(references[r], "registered_evidence: reference");
-    if (ref.size() != work) cv::resize(ref, ref, work, 0, 0, ref.cols > work.width ? cv::INTER_AREA : cv::INTER_LINEAR);
-    // Flow from the query to the reference: query pixel p sees reference pixel p + flow(p).
-    cv::Ptr<cv::DISOpticalFlow> dis = cv::DISOpticalFlow::create(cv::DISOpticalFlow::PRESET_MEDIUM);
-    cv::Mat flow;
-    dis->calc(q, ref, flow);
-    cv::Mat map(work, CV_32FC2);
-    for (int y = 0; y < work.height; ++y) {
-      const cv::Point2f* f = flow.ptr<cv::Point2f>(y);
-      cv::Point2f* m = map.ptr<cv::Point2f>(y);
-      for (int x = 0; x < work.width; ++x) m[x] = cv::Point2f(x + f[x].x, y + f[x].y);
+  std::vector<cv::Mat> grey(count);
+  for (std::size_t r = 0; r < count; ++r) grey[r] = to_grey(references[r], "registered_evidence: reference");
+  // One reference per stripe: the flows are independent, and each is too small to keep two
+  // cores busy by itself.
+  std::vector<cv::Mat> diffs(count);
+  cv::parallel_for_(cv::Range(0, static_cast<int>(count)), [&](const cv::Range& range) {
+    for (int r = range.start; r < range.end; ++r) {
+      cv::Mat ref = grey[static_cast<std::size_t>(r)];
+      if (ref.size() != work) cv::resize(ref, ref, work, 0, 0, ref.cols > work.width ? cv::INTER_AREA : cv::INTER_LINEAR);
+      // Flow from the query to the reference: query pixel p sees reference pixel p + flow(p).
+      cv::Ptr<cv::DISOpticalFlow> dis = cv::DISOpticalFlow::create(cv::DISOpticalFlow::PRESET_MEDIUM);
+      cv::Mat flow;
+      dis->calc(q, ref, flow);
+      cv::Mat map(work, CV_32FC2);
+      for (int y = 0; y < work.height; ++y) {
+        const cv::Point2f* f = flow.ptr<cv::Point2f>(y);
+        cv::Point2f* m = map.ptr<cv::Point2f>(y);
+        for (int x = 0; x < work.width; ++x) m[x] = cv::Point2f(x + f[x].x, y + f[x].y);
+      }
+      cv::Mat warped;
+      cv::remap(ref, warped, map, cv::noArray(), cv::INTER_LINEAR, cv::BORDER_REPLICATE);
+      cv::Mat d;
+      cv::absdiff(qn, locally_normalised(warped, options.normalise_sigma, options.contrast_floor), d);
+      if (options.sigma > 0) cv::GaussianBlur(d, d, cv::Size(), options.sigma, options.sigma, cv::BORDER_REPLICATE);
+      diffs[static_cast<std::size_t>(r)] = d;
     }
-    cv::Mat warped;
-    cv::remap(ref, warped, map, cv::noArray(), cv::INTER_LINEAR, cv::BORDER_REPLICATE);
-    cv::Mat d;
-    cv::absdiff(qn, locally_normalised(warped, options.normalise_sigma, options.contrast_floor), d);
-    if (options.sigma > 0) cv::GaussianBlur(d, d, cv::Size(), options.sigma, options.sigma, cv::BORDER_REPLICATE);
-    if (best.empty()) best = d;
-    else cv::min(best, d, best);
-  }
+  }, static_cast<double>(count));
+  cv::Mat best = diffs[0];
+  for (std::size_t r = 1; r < count; ++r) cv::min(best, diffs[r], best);
   const float median = median_of_mat(best);
   if (residual) *residual = median;
   cv::Mat dev = cv::abs(best - median);

@@ -634,10 +634,24 @@ void check_probe_inputs(const cv::Mat& image, const ImageFeatures& query) {
 
 // The query's features followed by the probe points of `g` (fitted on the query).
 ImageFeatures with_probes(const cv::Mat& image, const ImageFeatures& query, const Geometry& g,
-                          const FeatureExtractor& extractor, const VerifiedScorerOptions& options, std::size_t* added) {
+                          const FeatureExtractor& extractor, const VerifiedScorerOptions& options, std::size_t* added,
+                          const std::vector<Keypoint>& extra = {}) {
   ImageFeatures out = query;
   if (added) *added = 0;
-  if (query.empty() || g.refs.empty() || options.max_probes == 0) return out;
+  // Extra points are described with the probes: one pass over the image's scale space.
+  const auto describe_with_extra = [&](std::vector<Keypoint> points) {
+    points.insert(points.end(), extra.begin(), extra.end());
+    if (points.empty()) return;
+    const ImageFeatures described = extractor.describe(image, points);
+    out.keypoints.insert(out.keypoints.end(), described.keypoints.begin(), described.keypoints.end());
+    out.codes.append(described.codes);
+    out.check();
+    if (added) *added = points.size();
+  };
+  if (query.empty() || g.refs.empty() || options.max_probes == 0 || !options.probes) {
+    describe_with_extra({});
+    return out;
+  }
   const float width = static_cast<float>(query.image_width), height = static_cast<float>(query.image_height);
   // Occupied (place, scale) cells: existing keypoints and accepted probes.
   const float cell = std::max(2.0f, static_cast<float>(options.probe_spacing * width));
@@ -692,12 +706,7 @@ ImageFeatures with_probes(const cv::Mat& image, const ImageFeatures& query, cons
       probes.push_back(k);
     }
   }
-  if (probes.empty()) return out;
-  const ImageFeatures described = extractor.describe(image, probes);
-  out.keypoints.insert(out.keypoints.end(), described.keypoints.begin(), described.keypoints.end());
-  out.codes.append(described.codes);
-  out.check();
-  if (added) *added = probes.size();
+  describe_with_extra(std::move(probes));
   return out;
 }
 
@@ -731,7 +740,7 @@ ImageFeatures add_probe_points(const cv::Mat& image, const ImageFeatures& query,
 VerifiedDetection detect_verified(const cv::Mat& image, const ImageFeatures& query,
                                   const std::vector<const ImageFeatures*>& references, const FeatureExtractor& extractor,
                                   const MotionAnomalyTest* prior, const ScorerOptions& paper_options,
-                                  const VerifiedScorerOptions& options) {
+                                  const VerifiedScorerOptions& options, const std::vector<Keypoint>& extra_points) {
   const auto t0 = std::chrono::steady_clock::now();
   options.check();
   query.check();
@@ -740,7 +749,7 @@ VerifiedDetection detect_verified(const cv::Mat& image, const ImageFeatures& que
   Geometry g = fit_geometry(query, references, options, "detect_verified");
   const double ms_geometry = ms_since(t0);
   const auto t1 = std::chrono::steady_clock::now();
-  out.points = options.probes ? with_probes(image, query, g, extractor, options, &out.probes) : query;
+  out.points = with_probes(image, query, g, extractor, options, &out.probes, extra_points);
   const double ms_probes = ms_since(t1);
   out.scores = score_with_geometry(out.points, std::move(g), references, prior, paper_options, options, &out.stats, t0);
   out.stats.ms_geometry = ms_geometry;

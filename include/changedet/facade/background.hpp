@@ -67,18 +67,6 @@ inline std::vector<Keypoint> blob_peak_keypoints(const std::vector<imgdiff::Chan
   return out;
 }
 
-/// The query's features followed by described extra points.
-inline sbow::ImageFeatures with_points(const sbow::ImageFeatures& query, const cv::Mat& image,
-                                       const std::vector<Keypoint>& extra, const sbow::FeatureExtractor& extractor) {
-  sbow::ImageFeatures out = query;
-  if (extra.empty()) return out;
-  const sbow::ImageFeatures described = extractor.describe(image, extra);
-  out.keypoints.insert(out.keypoints.end(), described.keypoints.begin(), described.keypoints.end());
-  out.codes.append(described.codes);
-  out.check();
-  return out;
-}
-
 /// Change regions from the background's blobs: each blob's box, its members the scored points
 /// inside it, its score the best member's (every blob holds at least its peak point when
 /// blob_peak_keypoints gave it one; a blob without members scores weight * peak evidence).

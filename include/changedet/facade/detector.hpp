@@ -1171,20 +1171,26 @@ class ChangeDetector {
   // The reference keyframes' images as the map's frames name them (grey; at most
   // options_.registered.references, best first); those that cannot be read are left out.
   std::vector<cv::Mat> reference_images(const std::vector<const sbow::ImageFeatures*>& refs) const {
-    std::vector<cv::Mat> out;
+    std::vector<std::string> paths;
     for (const sbow::ImageFeatures* r : refs) {
-      if (static_cast<int>(out.size()) >= options_.registered.references) break;
+      if (static_cast<int>(paths.size()) >= options_.registered.references) break;
       if (r->frame < 0 || r->frame >= static_cast<int>(frames_.size())) continue;
       const std::string& path = frames_[static_cast<std::size_t>(r->frame)].image_path;
-      if (path.empty()) continue;
-      cv::Mat img;
-      try {
-        img = cv::imread(path, cv::IMREAD_GRAYSCALE);
-      } catch (const cv::Exception&) {
-        continue;
-      }
-      if (!img.empty()) out.push_back(std::move(img));
+      if (!path.empty()) paths.push_back(path);
     }
+    // Decoded side by side: a JPEG decode is single-threaded.
+    std::vector<cv::Mat> decoded(paths.size());
+    cv::parallel_for_(cv::Range(0, static_cast<int>(paths.size())), [&](const cv::Range& range) {
+      for (int i = range.start; i < range.end; ++i) {
+        try {
+          decoded[static_cast<std::size_t>(i)] = cv::imread(paths[static_cast<std::size_t>(i)], cv::IMREAD_GRAYSCALE);
+        } catch (const cv::Exception&) {
+        }
+      }
+    }, static_cast<double>(paths.size()));
+    std::vector<cv::Mat> out;
+    for (auto& img : decoded)
+      if (!img.empty()) out.push_back(std::move(img));
     return out;
   }
   std::optional<ImageEvidence> image_evidence(const imgdiff::BackgroundModel* background, const cv::Mat& image,
@@ -1244,10 +1250,9 @@ class ChangeDetector {
                                    options_.verified);
     std::vector<imgdiff::ChangeBlob> found = imgdiff::change_blobs(ev->map, ev->blob_threshold, ev->blob_min_area);
     const std::vector<Keypoint> peaks = facade_detail::blob_peak_keypoints(found, image.size());
-    const sbow::ImageFeatures points = facade_detail::with_points(query, image, peaks, *extractor_);
-    sbow::VerifiedDetection vd = sbow::detect_verified(image, points, refs, *extractor_,
-                                                       so.use_motion_prior ? prior_.get() : nullptr, so, options_.verified);
-    vd.probes += peaks.size();
+    // The peaks are described with the probe points (one pass over the query's scale space).
+    sbow::VerifiedDetection vd = sbow::detect_verified(
+        image, query, refs, *extractor_, so.use_motion_prior ? prior_.get() : nullptr, so, options_.verified, peaks);
     std::vector<cv::Point2f> at;
     for (const auto& k : vd.points.keypoints) at.emplace_back(k.x, k.y);
     const std::vector<float> e = imgdiff::sample(ev->map, at);
