@@ -63,6 +63,18 @@ cv::Mat flow_difference(const cv::Mat& query, const std::vector<cv::Mat>& refere
   return best;
 }
 
+namespace {
+// The fields both evidence models (background, registered references) share, checked alike.
+void check_evidence_fields(const char* what, double sigma, float blob_threshold, int blob_min_area, double weight) {
+  CHANGEDET_CHECK(std::isfinite(sigma) && sigma >= 0 && sigma <= 50, what << ".sigma must be in [0, 50], got " << sigma);
+  CHANGEDET_CHECK(std::isfinite(blob_threshold) && blob_threshold > 0 && blob_threshold <= 1000,
+                  what << ".blob_threshold must be in (0, 1000], got " << blob_threshold);
+  CHANGEDET_CHECK(blob_min_area >= 1 && blob_min_area <= 1000000,
+                  what << ".blob_min_area must be in [1, 1e6] pixels, got " << blob_min_area);
+  CHANGEDET_CHECK(std::isfinite(weight) && weight >= 0 && weight <= 1000, what << ".weight must be in [0, 1000], got " << weight);
+}
+}  // namespace
+
 void RegisteredEvidenceOptions::check() const {
   CHANGEDET_CHECK(references >= 1 && references <= 100, "RegisteredEvidenceOptions.references must be in [1, 100], got " << references);
   CHANGEDET_CHECK(working_width >= 32 && working_width <= 16384,
@@ -71,12 +83,7 @@ void RegisteredEvidenceOptions::check() const {
                   "RegisteredEvidenceOptions.normalise_sigma must be in [0.5, 100], got " << normalise_sigma);
   CHANGEDET_CHECK(std::isfinite(contrast_floor) && contrast_floor >= 0.1 && contrast_floor <= 255,
                   "RegisteredEvidenceOptions.contrast_floor must be in [0.1, 255] grey levels, got " << contrast_floor);
-  CHANGEDET_CHECK(std::isfinite(sigma) && sigma >= 0 && sigma <= 50, "RegisteredEvidenceOptions.sigma must be in [0, 50], got " << sigma);
-  CHANGEDET_CHECK(std::isfinite(blob_threshold) && blob_threshold > 0 && blob_threshold <= 1000,
-                  "RegisteredEvidenceOptions.blob_threshold must be in (0, 1000], got " << blob_threshold);
-  CHANGEDET_CHECK(blob_min_area >= 1 && blob_min_area <= 1000000,
-                  "RegisteredEvidenceOptions.blob_min_area must be in [1, 1e6] pixels, got " << blob_min_area);
-  CHANGEDET_CHECK(std::isfinite(weight) && weight >= 0 && weight <= 1000, "RegisteredEvidenceOptions.weight must be in [0, 1000], got " << weight);
+  check_evidence_fields("RegisteredEvidenceOptions", sigma, blob_threshold, blob_min_area, weight);
   CHANGEDET_CHECK(std::isfinite(max_evidence) && max_evidence > 0 && max_evidence <= 1000,
                   "RegisteredEvidenceOptions.max_evidence must be in (0, 1000], got " << max_evidence);
   CHANGEDET_CHECK(std::isfinite(max_residual) && max_residual > 0 && max_residual <= 100,
@@ -257,12 +264,7 @@ void BackgroundModelOptions::check() const {
   CHANGEDET_CHECK(max_side >= 16 && max_side <= 16384, "BackgroundModelOptions.max_side must be in [16, 16384], got " << max_side);
   CHANGEDET_CHECK(std::isfinite(noise_floor) && noise_floor >= 0.5 && noise_floor <= 255,
                   "BackgroundModelOptions.noise_floor must be in [0.5, 255] grey levels, got " << noise_floor);
-  CHANGEDET_CHECK(std::isfinite(sigma) && sigma >= 0 && sigma <= 50, "BackgroundModelOptions.sigma must be in [0, 50], got " << sigma);
-  CHANGEDET_CHECK(std::isfinite(blob_threshold) && blob_threshold > 0 && blob_threshold <= 1000,
-                  "BackgroundModelOptions.blob_threshold must be in (0, 1000], got " << blob_threshold);
-  CHANGEDET_CHECK(blob_min_area >= 1 && blob_min_area <= 1000000,
-                  "BackgroundModelOptions.blob_min_area must be in [1, 1e6] pixels, got " << blob_min_area);
-  CHANGEDET_CHECK(std::isfinite(weight) && weight >= 0 && weight <= 1000, "BackgroundModelOptions.weight must be in [0, 1000], got " << weight);
+  check_evidence_fields("BackgroundModelOptions", sigma, blob_threshold, blob_min_area, weight);
   CHANGEDET_CHECK(std::isfinite(shadow_min_ratio) && std::isfinite(shadow_max_ratio) && shadow_min_ratio > 0 &&
                       shadow_min_ratio <= shadow_max_ratio && shadow_max_ratio <= 1,
                   "BackgroundModelOptions: shadow ratios must satisfy 0 < min <= max <= 1, got " << shadow_min_ratio << ", "
