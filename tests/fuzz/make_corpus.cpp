@@ -210,8 +210,15 @@ void map_seeds(const std::string& work, const Sequence& seq) {
   {
     std::vector<float> scores;
     for (int k = 0; k < 2000; ++k) scores.push_back(static_cast<float>((k * 7919) % 1000) / 10.0f);
+    const std::vector<std::uint8_t> v2 = sbow::ScoreCalibration::FromScores(scores, 2).bytes();
     put("map_sections", "sbow_calibration_synthetic.sections",
-        fuzz::make_section_list(Sections{{sbow::ScoreCalibration::kSection, sbow::ScoreCalibration::FromScores(scores).bytes()}}));
+        fuzz::make_section_list(Sections{{sbow::ScoreCalibration::kSection, v2}}));
+    // Layout 1 (no scorer revision), as maps of older builds hold it.
+    std::vector<std::uint8_t> v1(v2.begin(), v2.begin() + 4);
+    v1[0] = 1;
+    v1.insert(v1.end(), v2.begin() + 8, v2.end());
+    put("map_sections", "sbow_calibration_layout1.sections",
+        fuzz::make_section_list(Sections{{sbow::ScoreCalibration::kSection, v1}}));
   }
   // The keyframe store: projection + index + the first keyframe only.
   Sections store;
