@@ -14,7 +14,7 @@
 //                            layout 2 keyframe saved again gives its bytes back), RandomProjection
 //   egomotion.odometry       load_odometry
 //   image_difference.background  BackgroundModel::Read, evidence of a small image, change_blobs
-//   sbow.calibration         ScoreCalibration::Read, false_alarm monotone and in (0, 1]
+//   sbow.calibration         ScoreCalibration::Read (layouts 1 and 2), round trip, false_alarm monotone and in (0, 1]
 // Round trips are invariants: what a parser accepts, its writer must write back to the
 // same bytes (or, where the parser normalises, to bytes that parse to the same value).
 #include <cmath>
@@ -230,7 +230,15 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     const Bytes b = bytes_of(sbow::ScoreCalibration::kSection);
     fuzz::accepts([&] {
       const auto c = sbow::ScoreCalibration::Read(b.data(), b.size(), "calibration");
-      fuzz::expect(c.bytes() == b, "calibration: bytes() does not round-trip");
+      // Layout 2 round-trips byte for byte; layout 1 (no revision) is written as layout 2 and
+      // reads back the same, as revision 1.
+      const std::vector<std::uint8_t> again = c.bytes();
+      if (b.size() >= 4 && b[0] == 2) fuzz::expect(again == b, "calibration: bytes() does not round-trip");
+      const auto back = sbow::ScoreCalibration::Read(again.data(), again.size(), "calibration again");
+      fuzz::expect(back.samples() == c.samples() && back.quantiles() == c.quantiles() &&
+                       back.scorer_revision() == c.scorer_revision(),
+                   "calibration: written and read again differs");
+      fuzz::expect(b[0] != 1 || c.scorer_revision() == 1, "calibration: layout 1 read as a revision other than 1");
       float last = 1.0f;
       for (const auto& [level, score] : c.quantiles())
         for (float s : {score - 1.0f, score, score + 0.5f}) {

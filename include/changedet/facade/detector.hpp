@@ -1161,7 +1161,6 @@ class ChangeDetector {
     int blob_min_area = 1;
     double weight = 0;      // bits per unit of evidence
     float max_evidence = std::numeric_limits<float>::infinity();
-    int registered_references = 0;
   };
   // What image_evidence found out about registering the references (a moving camera).
   struct Registration {
@@ -1220,8 +1219,7 @@ class ChangeDetector {
     ev.blob_min_area = options_.registered.blob_min_area;
     ev.weight = options_.registered.weight;
     ev.max_evidence = options_.registered.max_evidence;
-    ev.registered_references = std::min(static_cast<int>(images.size()), options_.registered.references);
-    if (registration) registration->references = ev.registered_references;
+    if (registration) registration->references = static_cast<int>(images.size());
     return ev;
   }
 
