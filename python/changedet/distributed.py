@@ -399,8 +399,13 @@ def detection_to_dict(r):
                  "likelihood": float(lik[i]), "reference_frame": int(ref[i])} for i in range(len(r))]
     regions = [{"box": [float(v) for v in box], "score": float(score), "features": int(g.features)}
                for g, box, score in zip(r.regions, r.boxes, r.region_scores)]
-    return {"features": features, "regions": regions, "references": [int(f) for f in r.references],
-            "scorer": r.scorer, "image_size": list(r.image_size), "ms": dict(r.ms)}
+    out = {"features": features, "regions": regions, "references": [int(f) for f in r.references],
+           "scorer": r.scorer, "image_size": list(r.image_size), "ms": dict(r.ms)}
+    if r.scorer == "verified":  # as `detect --json`: the registered reference images
+        out["registered_references"] = int(r.registered_references)
+        if r.registration_residual >= 0:
+            out["registration_residual"] = float(r.registration_residual)
+    return out
 
 
 def read_image(path):

@@ -142,6 +142,8 @@ def test_detect_many_equals_serial_and_caches_shards_per_worker(routes, built, c
     _, client = cluster
     images = queries(routes)
     serial = [mapset.detect(cdd.read_image(p)) for p in images]
+    # as `detect --json`: how many reference images the default scorer registered
+    assert all(s["scorer"] == "verified" and s["registered_references"] >= 0 for s in serial)
     results = cdd.detect_many(client, mapset, images, batch_size=2)
     assert [r["index"] for r in results] == list(range(len(images)))
     assert [r["image"] for r in results] == images
