@@ -872,7 +872,9 @@ Vocabulary Vocabulary::from_bytes(const std::uint8_t* data, std::size_t size, co
     return f;
   });
   const int words = im.words, inner_rows = static_cast<int>(im.tree.size());
-  while (r.position() % 4 != 0) r.get_u8();
+  // The writer pads with zeros; other padding would not be written back as it was read.
+  while (r.position() % 4 != 0)
+    CHANGEDET_IO_CHECK(r.get_u8() == 0, context << ": nonzero padding after the tree at byte " << r.position() - 1);
   const std::size_t dim = static_cast<std::size_t>(im.dim);
   if (version == kLayoutFloat) {
     im.encoding = VocabularyEncoding::Float32;

@@ -201,3 +201,34 @@ TEST_CASE("a motion vocabulary's Tm is bounded so that its threshold stays finit
   }
   test::fixed("fuzz_map_sections: a motion vocabulary with Tm 2.2e307 (finite, positive) loaded and its threshold overflowed to inf at 4096 px; Tm is bounded to [1e-6, 1e6] px on load, in MotionVocabulary and in MotionPriorOptions");
 }
+
+TEST_CASE("a vocabulary's padding after the tree must be zero, so what is read is what is written", "[fuzz]") {
+  // Found by fuzz_map_sections (a local 60-second run): layouts 2-4 pad the u16 child counts
+  // to 4 bytes; the reader skipped the padding unread, so nonzero padding loaded and
+  // to_bytes (zeros) did not give back the bytes read.
+  cv::Mat train(400, 8, CV_32F);
+  cv::RNG(3).fill(train, cv::RNG::UNIFORM, 0.0, 1.0);
+  VocabularyOptions o;
+  o.words = 9;  // few nodes, so the count of nodes is odd or even by the tree's shape
+  o.branching = 3;
+  bool padded = false;
+  for (int words : {9, 10, 12, 16}) {
+    o.words = words;
+    const Vocabulary v = Vocabulary::train(train, o);
+    for (const VocabularyEncoding e : {VocabularyEncoding::Float32, VocabularyEncoding::Uint8}) {
+      std::vector<std::uint8_t> bytes = v.to_bytes(e);
+      std::uint64_t nodes = 0;
+      std::memcpy(&nodes, bytes.data() + 8, sizeof nodes);
+      const std::size_t end_of_counts = 16 + 2 * nodes;
+      if (end_of_counts % 4 == 0) continue;  // no padding in this tree
+      padded = true;
+      REQUIRE_NOTHROW(Vocabulary::from_bytes(bytes.data(), bytes.size(), "vocabulary"));
+      bytes[end_of_counts] = 0x2a;
+      REQUIRE_THROWS_WITH(Vocabulary::from_bytes(bytes.data(), bytes.size(), "vocabulary"),
+                          Catch::Contains("nonzero padding"));
+    }
+  }
+  REQUIRE(padded);
+  test::tried("Vocabulary::from_bytes", "nonzero padding after the tree's child counts", "IoError: nonzero padding");
+  test::fixed("fuzz_map_sections: a BoLCF vocabulary (layouts 2-4) with nonzero padding after the tree loaded and was written back with zeros (not the bytes read); the padding must now be zero");
+}
