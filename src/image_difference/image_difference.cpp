@@ -34,6 +34,23 @@ cv::Mat smoothed_abs_difference(const cv::Mat& a8, const cv::Mat& b8, double sig
   if (sigma > 0) cv::GaussianBlur(d, d, cv::Size(), sigma, sigma, cv::BORDER_REPLICATE);
   return d;
 }
+// The reference (grey, the query's size) warped onto the query by OpenCV's DIS optical flow
+// (preset MEDIUM) from the query to the reference: query pixel p sees reference pixel
+// p + flow(p); linear, replicated border.
+cv::Mat warped_by_flow(const cv::Mat& query_grey, const cv::Mat& reference_grey) {
+  cv::Ptr<cv::DISOpticalFlow> dis = cv::DISOpticalFlow::create(cv::DISOpticalFlow::PRESET_MEDIUM);
+  cv::Mat flow;
+  dis->calc(query_grey, reference_grey, flow);
+  cv::Mat map(query_grey.size(), CV_32FC2);
+  for (int y = 0; y < query_grey.rows; ++y) {
+    const cv::Point2f* f = flow.ptr<cv::Point2f>(y);
+    cv::Point2f* m = map.ptr<cv::Point2f>(y);
+    for (int x = 0; x < query_grey.cols; ++x) m[x] = cv::Point2f(x + f[x].x, y + f[x].y);
+  }
+  cv::Mat warped;
+  cv::remap(reference_grey, warped, map, cv::noArray(), cv::INTER_LINEAR, cv::BORDER_REPLICATE);
+  return warped;
+}
 }  // namespace
 
 cv::Mat flow_difference(const cv::Mat& query, const std::vector<cv::Mat>& references, const DifferenceOptions& options) {
@@ -44,19 +61,7 @@ cv::Mat flow_difference(const cv::Mat& query, const std::vector<cv::Mat>& refere
   for (std::size_t r = 0; r < references.size(); ++r) {
     cv::Mat ref = to_grey(references[r], "flow_difference: reference");
     if (ref.size() != q.size()) cv::resize(ref, ref, q.size(), 0, 0, cv::INTER_AREA);
-    // Flow from the query to the reference: query pixel p sees reference pixel p + flow(p).
-    cv::Ptr<cv::DISOpticalFlow> dis = cv::DISOpticalFlow::create(cv::DISOpticalFlow::PRESET_MEDIUM);
-    cv::Mat flow;
-    dis->calc(q, ref, flow);
-    cv::Mat map(q.size(), CV_32FC2);
-    for (int y = 0; y < q.rows; ++y) {
-      const cv::Point2f* f = flow.ptr<cv::Point2f>(y);
-      cv::Point2f* m = map.ptr<cv::Point2f>(y);
-      for (int x = 0; x < q.cols; ++x) m[x] = cv::Point2f(x + f[x].x, y + f[x].y);
-    }
-    cv::Mat warped;
-    cv::remap(ref, warped, map, cv::noArray(), cv::INTER_LINEAR, cv::BORDER_REPLICATE);
-    const cv::Mat d = smoothed_abs_difference(q, warped, options.sigma);
+    const cv::Mat d = smoothed_abs_difference(q, warped_by_flow(q, ref), options.sigma);
     if (best.empty()) best = d;
     else cv::min(best, d, best);
   }
@@ -137,20 +142,8 @@ cv::Mat registered_evidence(const cv::Mat& query, const std::vector<cv::Mat>& re
     for (int r = range.start; r < range.end; ++r) {
       cv::Mat ref = grey[static_cast<std::size_t>(r)];
       if (ref.size() != work) cv::resize(ref, ref, work, 0, 0, ref.cols > work.width ? cv::INTER_AREA : cv::INTER_LINEAR);
-      // Flow from the query to the reference: query pixel p sees reference pixel p + flow(p).
-      cv::Ptr<cv::DISOpticalFlow> dis = cv::DISOpticalFlow::create(cv::DISOpticalFlow::PRESET_MEDIUM);
-      cv::Mat flow;
-      dis->calc(q, ref, flow);
-      cv::Mat map(work, CV_32FC2);
-      for (int y = 0; y < work.height; ++y) {
-        const cv::Point2f* f = flow.ptr<cv::Point2f>(y);
-        cv::Point2f* m = map.ptr<cv::Point2f>(y);
-        for (int x = 0; x < work.width; ++x) m[x] = cv::Point2f(x + f[x].x, y + f[x].y);
-      }
-      cv::Mat warped;
-      cv::remap(ref, warped, map, cv::noArray(), cv::INTER_LINEAR, cv::BORDER_REPLICATE);
       cv::Mat d;
-      cv::absdiff(qn, locally_normalised(warped, options.normalise_sigma, options.contrast_floor), d);
+      cv::absdiff(qn, locally_normalised(warped_by_flow(q, ref), options.normalise_sigma, options.contrast_floor), d);
       if (options.sigma > 0) cv::GaussianBlur(d, d, cv::Size(), options.sigma, options.sigma, cv::BORDER_REPLICATE);
       diffs[static_cast<std::size_t>(r)] = d;
     }
