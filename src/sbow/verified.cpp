@@ -360,8 +360,12 @@ class ChanceEquivalent {
     if (cap <= 0) return;
     log_cdf_.resize(static_cast<std::size_t>(bits) + 1);
     double acc = -std::numeric_limits<double>::infinity();
+    // log C(B, d) by its recurrence: std::lgamma writes the global signgam (a data race when
+    // queries are scored on several threads).
+    double log_choose = 0;
     for (int d = 0; d <= bits; ++d) {
-      const double log_pmf = std::lgamma(bits + 1.0) - std::lgamma(d + 1.0) - std::lgamma(bits - d + 1.0) - bits * std::log(2.0);
+      if (d > 0) log_choose += std::log(static_cast<double>(bits - d + 1)) - std::log(static_cast<double>(d));
+      const double log_pmf = log_choose - bits * std::log(2.0);
       acc = std::max(acc, log_pmf) + std::log1p(std::exp(-std::abs(acc - log_pmf)));
       log_cdf_[static_cast<std::size_t>(d)] = std::min(acc, 0.0);
     }
