@@ -242,17 +242,24 @@ std::vector<std::size_t> cluster_motion_features(const std::vector<MotionFeature
   }
 
   // Rank: most passes first; ties in a seeded random order (a hash of the index, so the
-  // order does not depend on how the features were listed).
-  std::vector<std::size_t> order;
+  // order does not depend on how the features were listed). Only the features that passed
+  // are ranked (a small share of millions): their keys are kept beside them, not per feature.
+  struct Ranked {
+    int passes;
+    std::uint64_t key;
+    std::size_t index;
+  };
+  std::vector<Ranked> ranked;
   for (std::size_t i = 0; i < m; ++i)
-    if (passes[i] > 0) order.push_back(i);
-  std::vector<std::uint64_t> key(m);
-  for (std::size_t i : order) key[i] = hash2(options.seed ^ 0xA5A5A5A5ULL, i);
-  std::sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
-    if (passes[a] != passes[b]) return passes[a] > passes[b];
-    if (key[a] != key[b]) return key[a] < key[b];
-    return a < b;
+    if (passes[i] > 0) ranked.push_back({passes[i], hash2(options.seed ^ 0xA5A5A5A5ULL, i), i});
+  std::sort(ranked.begin(), ranked.end(), [](const Ranked& a, const Ranked& b) {
+    if (a.passes != b.passes) return a.passes > b.passes;
+    if (a.key != b.key) return a.key < b.key;
+    return a.index < b.index;
   });
+  std::vector<std::size_t> order(ranked.size());
+  for (std::size_t k = 0; k < ranked.size(); ++k) order[k] = ranked[k].index;
+  ranked = {};
   std::size_t keep = static_cast<std::size_t>(options.words);
   if (all && m < static_cast<std::size_t>(options.database_size)) {
     const double share = static_cast<double>(m) / options.database_size;
@@ -523,6 +530,23 @@ void MotionPriorLearner::add_tracks(const std::vector<Track>& tracks, const std:
     store(f);
     if (options_.both_directions) store(f.reversed());
   };
+  // Reserved up front (an upper bound: some pieces are skipped): grown by doubling, the
+  // features would take up to twice their bytes, and three times while being copied.
+  std::size_t pieces = 0;
+  for (const Track& t : tracks)
+    for (int k = 0; k < t.length(); k += options_.start_stride) {
+      const int i = t.start_frame + k;
+      const int j = end[static_cast<std::size_t>(i)];
+      if (!options_.all_offsets) {
+        pieces += (j >= 0 && j <= t.end_frame()) ? per : 0;
+      } else {
+        const int last = std::min(j < 0 ? frame_count - 1 : j, t.end_frame());
+        pieces += static_cast<std::size_t>(std::max(0, last - i)) * per;
+      }
+    }
+  std::size_t wanted = features_.size() + pieces;
+  if (options_.max_features > 0) wanted = std::min(wanted, options_.max_features);
+  features_.reserve(wanted);
   for (const Track& t : tracks) {
     ++stats_.tracks;
     for (int k = 0; k < t.length(); k += options_.start_stride) {
@@ -577,16 +601,35 @@ MotionVocabulary MotionPriorLearner::learn(const std::function<void(std::size_t,
   // motions of this map", whatever the map's density of motions.
   const std::size_t held = std::min(options_.calibration_features, features_.size() / 5);
   std::vector<std::size_t> out = sample_without_replacement(features_.size(), held, hash2(options_.seed, 0xCA11B));
-  std::vector<char> is_held(features_.size(), 0);
+  const std::size_t all = features_.size();
+  std::vector<char> is_held(all, 0);
   for (std::size_t i : out) is_held[i] = 1;
-  std::vector<MotionFeature> pool, held_out;
-  pool.reserve(features_.size() - held);
+  // The held-out features move out of features_, the others close up in order: the
+  // clustering sees the pool a copy would give, without a second copy of up to max_features.
+  // features_ is restored however learn ends (it may be called again).
+  std::vector<MotionFeature> held_out;
   held_out.reserve(held);
-  for (std::size_t i = 0; i < features_.size(); ++i) (is_held[i] ? held_out : pool).push_back(features_[i]);
-  const std::vector<std::size_t> idx = cluster_motion_features(pool, options_, &stats_, nullptr, progress);
+  std::size_t kept = 0;
+  for (std::size_t i = 0; i < all; ++i) {
+    if (is_held[i]) held_out.push_back(features_[i]);
+    else features_[kept++] = features_[i];
+  }
+  features_.resize(kept);
+  struct Restore {
+    std::vector<MotionFeature>& features;
+    const std::vector<MotionFeature>& held_out;
+    const std::vector<char>& is_held;
+    ~Restore() {
+      // Back to front: a kept feature's place in the pool is never after its own place.
+      std::size_t h = held_out.size(), k = features.size();
+      features.resize(is_held.size());
+      for (std::size_t i = is_held.size(); i-- > 0;) features[i] = is_held[i] ? held_out[--h] : features[--k];
+    }
+  } restore{features_, held_out, is_held};
+  const std::vector<std::size_t> idx = cluster_motion_features(features_, options_, &stats_, nullptr, progress);
   std::vector<MotionFeature> words;
   words.reserve(idx.size());
-  for (std::size_t i : idx) words.push_back(pool[i]);
+  for (std::size_t i : idx) words.push_back(features_[i]);
   const auto t0 = Clock::now();
   // Distances with any positive threshold (Tm does not change them).
   const MotionVocabulary probe(words, image_width_, kFallbackTm, options_.reference_width);

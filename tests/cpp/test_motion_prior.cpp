@@ -391,9 +391,23 @@ TEST_CASE("calibrated Tm: held-out static motions set it, fresh ones are rarely 
   o.rounds = 20;
   MotionPriorLearner learner(o);
   learner.add_tracks(tracks, std::vector<bool>(40, false), 320);
+  const std::vector<MotionFeature> collected = learner.features();
   const MotionVocabulary v = learner.learn();
   const MotionPriorStats& st = learner.stats();
   REQUIRE(st.tm_calibrated);
+  // learn holds features out in place and puts them back: the same features in the same
+  // order, so a second learn gives the same words.
+  REQUIRE(learner.features().size() == collected.size());
+  bool same = true;
+  for (std::size_t i = 0; i < collected.size(); ++i)
+    same = same && learner.features()[i].x0 == collected[i].x0 && learner.features()[i].y0 == collected[i].y0 &&
+           learner.features()[i].x1 == collected[i].x1 && learner.features()[i].y1 == collected[i].y1;
+  CHECK(same);
+  const MotionVocabulary v2 = learner.learn();
+  REQUIRE(v2.words().size() == v.words().size());
+  CHECK(v2.tm() == v.tm());
+  CHECK(v2.words().front().x0 == v.words().front().x0);
+  CHECK(v2.words().back().y1 == v.words().back().y1);
   CHECK(st.calibration_features == 20000);
   CHECK(st.tm == v.tm());
   CHECK(st.calibration_q50 <= st.calibration_q90);
