@@ -95,6 +95,9 @@ class LocalFeatureExtractor {
   /// Descriptor length D.
   virtual int dimension() const = 0;
   virtual const LocalFeatureOptions& options() const = 0;
+  /// The cheapest cv::IMREAD_* decode of a frame that keeps what extract uses: a colour
+  /// JPEG decodes ~6x faster as its luma alone, and a map build decodes every frame.
+  virtual int decode_flags() const = 0;
 };
 
 /// Built-in dense RootSIFT grid (type "dense_rootsift").
@@ -104,6 +107,8 @@ class DenseRootSiftExtractor : public LocalFeatureExtractor {
   LocalFeatures extract(const cv::Mat& image) const override;
   int dimension() const override;
   const LocalFeatureOptions& options() const override { return options_; }
+  /// Gray (cv::IMREAD_GRAYSCALE): the grid is computed on the gray image.
+  int decode_flags() const override { return 0; }
 
  private:
   LocalFeatureOptions options_;
@@ -119,6 +124,8 @@ class DnnFeatureExtractor : public LocalFeatureExtractor {
   /// C of the chosen layer (found by a forward pass of a blank image at construction).
   int dimension() const override { return dimension_; }
   const LocalFeatureOptions& options() const override { return options_; }
+  /// Colour (cv::IMREAD_COLOR): a network may use the channels.
+  int decode_flags() const override { return 0; }
   /// Runs the network on a ready-made N-D input blob and returns the chosen layer's output.
   cv::Mat forward_blob(const cv::Mat& blob) const;
   /// Descriptors from an output blob 1 x C x H x W: H*W rows of C, positions at the cell

@@ -642,7 +642,9 @@ def _sample_descriptors(sequence, stride, features_dict):
     options = _options_from_dict(features_dict)
     extractor = _c.LocalFeatureExtractor.create(options.bolcf.features)
     seq = _c.Sequence.open(sequence)
-    blocks = [extractor.extract(seq.load_image(i)).descriptors for i in range(0, len(seq), stride)]
+    # Decoded as a map build decodes them (gray for dense RootSIFT): the same descriptors.
+    blocks = [extractor.extract(seq.load_image(i, gray=extractor.decode_flags == 0)).descriptors
+              for i in range(0, len(seq), stride)]
     return np.vstack(blocks)
 
 

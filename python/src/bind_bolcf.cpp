@@ -132,7 +132,10 @@ CHANGEDET_PYTHON_BINDINGS(10, bolcf) {
           },
           py::arg("image"), "Descriptors of a uint8 gray/BGR image.")
       .def_property_readonly("dimension", &LocalFeatureExtractor::dimension)
-      .def_property_readonly("options", &LocalFeatureExtractor::options);
+      .def_property_readonly("options", &LocalFeatureExtractor::options)
+      .def_property_readonly("decode_flags", &LocalFeatureExtractor::decode_flags,
+                             "The cheapest cv2.IMREAD_* decode that keeps what extract uses "
+                             "(cv2.IMREAD_GRAYSCALE for dense RootSIFT).");
 
   m.def("read_onnx_tensor", [](const std::string& p) { return nd_to_numpy(read_onnx_tensor(p)); }, py::arg("path"),
         "An ONNX TensorProto .pb file (float) as a numpy array.");

@@ -2,6 +2,7 @@
 // plus a small reader of ONNX TensorProto files for testing networks against their
 // stored reference outputs.
 #include <cmath>
+#include <cstdint>
 #include <fstream>
 #include <iterator>
 #include <mutex>
@@ -132,54 +133,113 @@ cv::Mat to_bgr(const cv::Mat& image) {
   return bgr;
 }
 
-// One SIFT-like 4x4x8 histogram of the patch of side `patch` centred at (cx, cy), from
-// gradient magnitude/orientation images; trilinear binning and a Gaussian window.
-void sift_block(const cv::Mat& mag, const cv::Mat& ori, float cx, float cy, float patch, bool root, float* out) {
-  constexpr int kCells = 4, kBins = 8;
-  float hist[kCells * kCells * kBins] = {0};
+// Per pixel, what every block needs of its gradient: the magnitude, the lower of the two
+// orientation bins it is shared between and the upper one's weight. Computed once per image
+// (a pixel lies in ~10 overlapping patches of the grid).
+struct GradientBins {
+  cv::Mat mag;                  // CV_32F
+  cv::Mat bin;                  // CV_8U, 0..7
+  cv::Mat upper;                // CV_32F, weight of bin + 1
+};
+
+GradientBins gradient_bins(const cv::Mat& mag, const cv::Mat& ori_deg) {
+  constexpr int kBins = 8;
+  GradientBins g;
+  g.mag = mag;
+  g.bin.create(mag.size(), CV_8U);
+  g.upper.create(mag.size(), CV_32F);
+  for (int y = 0; y < mag.rows; ++y) {
+    const float* o = ori_deg.ptr<float>(y);
+    std::uint8_t* b = g.bin.ptr<std::uint8_t>(y);
+    float* u = g.upper.ptr<float>(y);
+    for (int x = 0; x < mag.cols; ++x) {
+      const float fo = o[x] * (kBins / 360.f);
+      int bo = static_cast<int>(std::floor(fo));
+      u[x] = fo - bo;
+      bo %= kBins;
+      if (bo < 0) bo += kBins;
+      b[x] = static_cast<std::uint8_t>(bo);
+    }
+  }
+  return g;
+}
+
+// One SIFT-like 4x4x8 histogram of the patch of side `patch` centred at (cx, cy), from the
+// gradient bins; trilinear binning and a Gaussian window. The window is separable, so it is
+// two 1-D tables; spatial bins are tabulated per column and row. The histogram has a border
+// of one cell on each side, where the out-of-patch shares of the interpolation fall and are
+// dropped, so the inner loop has no bounds checks.
+void sift_block(const GradientBins& g, float cx, float cy, float patch, bool root, float* out) {
+  constexpr int kCells = 4, kBins = 8, kPadded = kCells + 2;
+  float padded[kPadded * kPadded * kBins] = {0};
   const float cell = patch / kCells;
   const float half = patch * 0.5f;
   const float inv_two_sigma2 = 1.f / (2.f * half * half);
+  const cv::Mat& mag = g.mag;
   const int x0 = std::max(0, static_cast<int>(std::floor(cx - half)));
   const int x1 = std::min(mag.cols - 1, static_cast<int>(std::ceil(cx + half)));
   const int y0 = std::max(0, static_cast<int>(std::floor(cy - half)));
   const int y1 = std::min(mag.rows - 1, static_cast<int>(std::ceil(cy + half)));
+  if (x1 < x0 || y1 < y0) {
+    std::fill(out, out + kCells * kCells * kBins, 0.f);
+    return;
+  }
+  // Columns: the padded cell index of the left share, its weight, the window's x factor.
+  const int nx = x1 - x0 + 1;
+  thread_local std::vector<int> col_cell;
+  thread_local std::vector<float> col_right, col_window;
+  col_cell.resize(static_cast<std::size_t>(nx));
+  col_right.resize(static_cast<std::size_t>(nx));
+  col_window.resize(static_cast<std::size_t>(nx));
+  int xa = nx, xb = -1;  // the columns inside the patch's bins
+  for (int x = x0; x <= x1; ++x) {
+    const float fx = (x - (cx - half)) / cell - 0.5f;
+    const int k = x - x0;
+    if (fx <= -1.f || fx >= kCells) continue;
+    xa = std::min(xa, k);
+    xb = std::max(xb, k);
+    const int bx = static_cast<int>(std::floor(fx));
+    col_cell[k] = bx + 1;
+    col_right[k] = fx - bx;
+    const float dx = x - cx;
+    col_window[k] = std::exp(-dx * dx * inv_two_sigma2);
+  }
   for (int y = y0; y <= y1; ++y) {
-    const float* m = mag.ptr<float>(y);
-    const float* o = ori.ptr<float>(y);
     const float fy = (y - (cy - half)) / cell - 0.5f;
     if (fy <= -1.f || fy >= kCells) continue;
     const int by = static_cast<int>(std::floor(fy));
     const float wy = fy - by;
-    for (int x = x0; x <= x1; ++x) {
-      const float fx = (x - (cx - half)) / cell - 0.5f;
-      if (fx <= -1.f || fx >= kCells) continue;
-      const int bx = static_cast<int>(std::floor(fx));
-      const float wx = fx - bx;
-      const float dx = x - cx, dy = y - cy;
-      const float w = m[x] * std::exp(-(dx * dx + dy * dy) * inv_two_sigma2);
+    const float dy = y - cy;
+    const float window_y = std::exp(-dy * dy * inv_two_sigma2);
+    const float* m = mag.ptr<float>(y) + x0;
+    const std::uint8_t* ob = g.bin.ptr<std::uint8_t>(y) + x0;
+    const float* ou = g.upper.ptr<float>(y) + x0;
+    float* row0 = padded + (by + 1) * kPadded * kBins;  // the upper cell row's share
+    float* row1 = row0 + kPadded * kBins;                // the lower's
+    for (int k = xa; k <= xb; ++k) {
+      const float w = m[k] * window_y * col_window[k];
       if (w <= 0) continue;
-      const float fo = o[x] * (kBins / 360.f);
-      int bo = static_cast<int>(std::floor(fo));
-      const float wo = fo - bo;
-      bo %= kBins;
-      if (bo < 0) bo += kBins;
-      const int bo1 = (bo + 1) % kBins;
-      for (int iy = 0; iy < 2; ++iy) {
-        const int yy = by + iy;
-        if (yy < 0 || yy >= kCells) continue;
-        const float wyy = iy ? wy : 1.f - wy;
-        for (int ix = 0; ix < 2; ++ix) {
-          const int xx = bx + ix;
-          if (xx < 0 || xx >= kCells) continue;
-          const float v = w * wyy * (ix ? wx : 1.f - wx);
-          float* h = hist + (yy * kCells + xx) * kBins;
-          h[bo] += v * (1.f - wo);
-          h[bo1] += v * wo;
-        }
-      }
+      const int bo = ob[k], bo1 = (bo + 1) & (kBins - 1);
+      const float wo = ou[k];
+      const float wx = col_right[k];
+      const float w00 = w * (1.f - wy) * (1.f - wx), w01 = w * (1.f - wy) * wx;
+      const float w10 = w * wy * (1.f - wx), w11 = w * wy * wx;
+      float* h00 = row0 + col_cell[k] * kBins;
+      float* h10 = row1 + col_cell[k] * kBins;
+      h00[bo] += w00 * (1.f - wo);
+      h00[bo1] += w00 * wo;
+      h00[kBins + bo] += w01 * (1.f - wo);
+      h00[kBins + bo1] += w01 * wo;
+      h10[bo] += w10 * (1.f - wo);
+      h10[bo1] += w10 * wo;
+      h10[kBins + bo] += w11 * (1.f - wo);
+      h10[kBins + bo1] += w11 * wo;
     }
   }
+  float hist[kCells * kCells * kBins];
+  for (int yy = 0; yy < kCells; ++yy)
+    for (int xx = 0; xx < kCells; ++xx)
+      std::copy_n(padded + ((yy + 1) * kPadded + xx + 1) * kBins, kBins, hist + (yy * kCells + xx) * kBins);
   constexpr int n = kCells * kCells * kBins;
   double norm = 0;
   for (int i = 0; i < n; ++i) norm += double(hist[i]) * hist[i];
@@ -292,19 +352,21 @@ LocalFeatures DenseRootSiftExtractor::extract(const cv::Mat& image) const {
     const float patch = static_cast<float>(options_.patch_scales[b] * gf.cols);
     // Smooth in proportion to the cell size (as dense SIFT does), then gradients.
     const double sigma = std::max(0.5, patch / 4.0 / 6.0);
-    cv::Mat sm, gx, gy, mag, ori;
+    GradientBins bins;
     if (sift) {
-    cv::GaussianBlur(gf, sm, cv::Size(), sigma, sigma, cv::BORDER_REPLICATE);
-    cv::Sobel(sm, gx, CV_32F, 1, 0, 1);
-    cv::Sobel(sm, gy, CV_32F, 0, 1, 1);
-    cv::cartToPolar(gx, gy, mag, ori, true);
+      cv::Mat sm, gx, gy, mag, ori;
+      cv::GaussianBlur(gf, sm, cv::Size(), sigma, sigma, cv::BORDER_REPLICATE);
+      cv::Sobel(sm, gx, CV_32F, 1, 0, 1);
+      cv::Sobel(sm, gy, CV_32F, 0, 1, 1);
+      cv::cartToPolar(gx, gy, mag, ori, true);
+      bins = gradient_bins(mag, ori);
     }
     cv::parallel_for_(cv::Range(0, n), [&](const cv::Range& r) {
       for (int i = r.start; i < r.end; ++i) {
         const int gxi = i % cols, gyi = i / cols;
         const float cx = (gxi + 0.5f) * gf.cols / cols, cy = (gyi + 0.5f) * gf.rows / rows;
         float* d = out.descriptors.ptr<float>(i) + bd * b;
-        if (sift) sift_block(mag, ori, cx, cy, patch, options_.root, d);
+        if (sift) sift_block(bins, cx, cy, patch, options_.root, d);
         if (pnorm) patchnorm_block(integral, cx, cy, patch, d + (sift ? 128 : 0));
       }
     });

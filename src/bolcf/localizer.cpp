@@ -46,12 +46,12 @@ std::vector<std::size_t> spread_frames(std::size_t n, std::size_t max_frames) {
   return out;
 }
 
-// Runs fn(i, image) for the listed frames; in parallel unless the source is a video. After the
-// first exception the remaining frames are skipped and it is rethrown.
-void for_frames(const Sequence& seq, const std::vector<std::size_t>& frames,
+// Runs fn(i, image) for the listed frames, decoded with `flags`; in parallel unless the source
+// is a video. After the first exception the remaining frames are skipped and it is rethrown.
+void for_frames(const Sequence& seq, const std::vector<std::size_t>& frames, int flags,
                 const std::function<void(std::size_t, const cv::Mat&)>& fn) {
   if (seq.kind() == "video") {
-    for (std::size_t k = 0; k < frames.size(); ++k) fn(k, seq.load_image(frames[k]));
+    for (std::size_t k = 0; k < frames.size(); ++k) fn(k, seq.load_image(frames[k], flags));
     return;
   }
   std::exception_ptr error;
@@ -60,7 +60,7 @@ void for_frames(const Sequence& seq, const std::vector<std::size_t>& frames,
   cv::parallel_for_(cv::Range(0, static_cast<int>(frames.size())), [&](const cv::Range& r) {
     for (int k = r.start; k < r.end && !failed; ++k) {
       try {
-        fn(static_cast<std::size_t>(k), seq.load_image(frames[k]));
+        fn(static_cast<std::size_t>(k), seq.load_image(frames[k], flags));
       } catch (...) {
         std::lock_guard<std::mutex> lock(mutex);
         if (!error) error = std::current_exception();
@@ -145,7 +145,7 @@ Vocabulary train_vocabulary(const std::vector<const Sequence*>& seqs, const Loca
     total += seq->size();
   }
   // One image tells how many descriptors a frame gives.
-  const LocalFeatures first = extractor.extract(seqs[0]->load_image(0));
+  const LocalFeatures first = extractor.extract(seqs[0]->load_image(0, extractor.decode_flags()));
   CHANGEDET_RUNTIME(first.size() > 0, "train_vocabulary: the extractor gave no descriptors for " << seqs[0]->path());
   const std::size_t budget = std::max<std::size_t>(1, options.max_train_descriptors / first.size());
   // Frames evenly spread over each sequence, the budget shared in proportion to their lengths.
@@ -161,7 +161,7 @@ Vocabulary train_vocabulary(const std::vector<const Sequence*>& seqs, const Loca
   std::size_t extracted = 0;
   for (std::size_t s = 0; s < seqs.size(); ++s) {
     std::vector<cv::Mat> d(frames[s].size());
-    for_frames(*seqs[s], frames[s], [&](std::size_t k, const cv::Mat& img) {
+    for_frames(*seqs[s], frames[s], extractor.decode_flags(), [&](std::size_t k, const cv::Mat& img) {
       d[k] = extractor.extract(img).descriptors;
       if (!progress) return;
       std::lock_guard<std::mutex> lock(mutex);
@@ -202,7 +202,7 @@ BolcfLocalizer BolcfLocalizer::build(const Sequence& seq, const BolcfOptions& op
   std::atomic<long long> extract_us{0};
   std::mutex progress_mutex;
   std::size_t indexed = 0;
-  for_frames(seq, frames, [&](std::size_t k, const cv::Mat& img) {
+  for_frames(seq, frames, loc.extractor_->decode_flags(), [&](std::size_t k, const cv::Mat& img) {
     const auto t0 = std::chrono::steady_clock::now();
     const LocalFeatures f = loc.extractor_->extract(img);
     extract_us += static_cast<long long>(ms_since(t0) * 1000);

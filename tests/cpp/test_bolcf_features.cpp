@@ -1,5 +1,6 @@
 // BoLCF local feature extractors: the built-in dense RootSIFT grid, OpenCV dnn networks
 // (checked against an ONNX model's stored reference output) and the ONNX tensor reader.
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 
@@ -98,6 +99,69 @@ TEST_CASE("DenseRootSiftExtractor: a 13x13 grid of unit RootSIFT blocks on a rea
   CHECK(std::abs(cv::sum(t.descriptors.row(40).colRange(128, 192))[0]) < 1e-3);              // zero mean
   CHECK(cv::checkRange(flat.descriptors));
   CHECK(cv::norm(flat.descriptors) == 0);
+}
+
+namespace {
+// The dense RootSIFT block written straight from its definition (docs/bolcf.md): every pixel
+// of the patch adds magnitude x Gaussian window (sigma = half the patch) to the 4x4 spatial
+// cells and 8 orientation bins around it, shared bilinearly in x, y and orientation; SIFT
+// normalisation (unit length, clip 0.2, unit length), then RootSIFT (L1, square root). The
+// extractor computes the same with tables; this is the oracle it is checked against.
+std::vector<float> reference_rootsift_block(const cv::Mat& mag, const cv::Mat& ori, double cx, double cy, double patch) {
+  std::vector<double> h(128, 0.0);
+  const double cell = patch / 4, half = patch / 2;
+  for (int y = 0; y < mag.rows; ++y)
+    for (int x = 0; x < mag.cols; ++x) {
+      if (x < std::floor(cx - half) || x > std::ceil(cx + half) || y < std::floor(cy - half) || y > std::ceil(cy + half))
+        continue;
+      const double fx = (x - (cx - half)) / cell - 0.5, fy = (y - (cy - half)) / cell - 0.5;
+      const double fo = ori.at<float>(y, x) / 45.0;
+      const double w = mag.at<float>(y, x) * std::exp(-((x - cx) * (x - cx) + (y - cy) * (y - cy)) / (2 * half * half));
+      for (int yy = 0; yy < 4; ++yy)
+        for (int xx = 0; xx < 4; ++xx)
+          for (int o = 0; o < 9; ++o) {
+            const double wx = 1 - std::abs(fx - xx), wy = 1 - std::abs(fy - yy), wo = 1 - std::abs(fo - o);
+            if (wx > 0 && wy > 0 && wo > 0) h[(yy * 4 + xx) * 8 + o % 8] += w * wx * wy * wo;
+          }
+    }
+  auto unit = [&] {
+    double n = 0;
+    for (double v : h) n += v * v;
+    for (double& v : h) v /= std::sqrt(n);
+  };
+  unit();
+  for (double& v : h) v = std::min(v, 0.2);
+  unit();
+  double l1 = 0;
+  for (double v : h) l1 += v;
+  std::vector<float> out;
+  for (double v : h) out.push_back(static_cast<float>(std::sqrt(v / l1)));
+  return out;
+}
+}  // namespace
+
+TEST_CASE("DenseRootSiftExtractor: every block equals the definition on a real image") {
+  const std::string path = test::opencv_data("graf1.png");
+  CHANGEDET_REQUIRE_DATA(path);
+  const cv::Mat img = cv::imread(path, cv::IMREAD_GRAYSCALE);
+  const LocalFeatureOptions options;  // 320 px wide, patch 0.25 of it, 13 x 13
+  const LocalFeatures f = DenseRootSiftExtractor(options).extract(img);
+  // The gradients as the extractor takes them (resized, smoothed by a quarter cell).
+  cv::Mat small, gf, sm, gx, gy, mag, ori;
+  cv::resize(img, small, cv::Size(320, static_cast<int>(std::lround(img.rows * 320.0 / img.cols))), 0, 0, cv::INTER_AREA);
+  small.convertTo(gf, CV_32F, 1.0 / 255.0);
+  const double patch = 0.25 * 320, sigma = std::max(0.5, patch / 4.0 / 6.0);
+  cv::GaussianBlur(gf, sm, cv::Size(), sigma, sigma, cv::BORDER_REPLICATE);
+  cv::Sobel(sm, gx, CV_32F, 1, 0, 1);
+  cv::Sobel(sm, gy, CV_32F, 0, 1, 1);
+  cv::cartToPolar(gx, gy, mag, ori, true);
+  double worst = 0;
+  for (int i = 0; i < 169; ++i) {
+    const double cx = (i % 13 + 0.5) * gf.cols / 13.0, cy = (i / 13 + 0.5) * gf.rows / 13.0;
+    const std::vector<float> want = reference_rootsift_block(mag, ori, cx, cy, patch);
+    for (int k = 0; k < 128; ++k) worst = std::max(worst, std::abs(double(f.descriptors.at<float>(i, k)) - want[k]));
+  }
+  CHECK(worst < 1e-4);
 }
 
 TEST_CASE("DenseRootSiftExtractor: options change the layout; bad images throw") {

@@ -369,7 +369,8 @@ class ChangeDetector {
     st.ms["odometry"] = t.lap();
     for (std::size_t k = 0; k < n; ++k) {
       report(progress, "localization index", k, n);
-      localizer_->add_image(base + static_cast<int>(k), sequence.load_image(first + k));
+      localizer_->add_image(base + static_cast<int>(k),
+                            sequence.load_image(first + k, localizer_->extractor().decode_flags()));
     }
     st.ms["bolcf"] = t.lap();
     add_keyframe_features(sequence, first, n, progress, base - static_cast<int>(first));
@@ -1104,7 +1105,8 @@ class ChangeDetector {
       for (int k = r.start; k < r.end && !failed; ++k) {
         try {
           const std::size_t i = todo[k];
-          sbow::ImageFeatures f = extractor_->extract(sequence.load_image(i));
+          // Gray: SBoW's keypoints and descriptors are computed on the gray image.
+          sbow::ImageFeatures f = extractor_->extract(sequence.load_image(i, cv::IMREAD_GRAYSCALE));
           // Kept as the map file stores them, so scores do not depend on a save and load.
           sbow::quantize_keypoints(f);
           f.frame = static_cast<int>(i) + offset;
