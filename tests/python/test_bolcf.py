@@ -121,6 +121,11 @@ def test_extractor_and_localizer_on_real_images(shared_data, tmp_path):
     seq = cd.Sequence.open(str(kitti))
     f = ex.extract(seq.load_image(0))
     assert f.descriptors.shape == (169, ex.dimension) and f.positions.shape == (169, 2)
+    # The built-in grid works on gray: a map build decodes its frames gray (cv2.IMREAD_GRAYSCALE),
+    # which gives the descriptors of the colour image's gray up to the decoder's rounding.
+    assert ex.decode_flags == 0
+    g = ex.extract(seq.load_image(0, gray=True))
+    assert np.abs(g.descriptors - f.descriptors).max() < 0.05
     vocab, st = cd.train_vocabulary(seq, ex)
     assert st.descriptors == 169 * len(seq)
     loc = cd.BolcfLocalizer(ex.options, vocab)
