@@ -1105,8 +1105,9 @@ class ChangeDetector {
       for (int k = r.start; k < r.end && !failed; ++k) {
         try {
           const std::size_t i = todo[k];
-          // Gray: SBoW's keypoints and descriptors are computed on the gray image.
-          sbow::ImageFeatures f = extractor_->extract(sequence.load_image(i, cv::IMREAD_GRAYSCALE));
+          // Decoded in colour, as queries arrive: a JPEG's own luma differs from the gray of its
+          // decoded colours by a level or two, which would set keyframes and queries apart.
+          sbow::ImageFeatures f = extractor_->extract(sequence.load_image(i));
           // Kept as the map file stores them, so scores do not depend on a save and load.
           sbow::quantize_keypoints(f);
           f.frame = static_cast<int>(i) + offset;

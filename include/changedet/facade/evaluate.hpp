@@ -669,8 +669,7 @@ inline EvaluationReport evaluate_tasks(const ChangeDetector& detector, const eva
       std::atomic<std::size_t> extracted_count{0};
       const auto extract_one = [&](std::size_t i) {
         const int f = todo[i];
-        // Gray, as map builds decode keyframes: the sweep's B = the map's B reproduces its scores.
-        const cv::Mat img = seq->load_image(static_cast<std::size_t>(f), cv::IMREAD_GRAYSCALE);
+        const cv::Mat img = seq->load_image(static_cast<std::size_t>(f));
         CHANGEDET_RUNTIME(img.size() == detector.image_size(),
                           seq->frame(f).image_path << ": frame " << f << " is " << img.cols << "x" << img.rows
                                                    << ", the map's frames are " << detector.image_size().width
