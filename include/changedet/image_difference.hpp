@@ -39,6 +39,9 @@ struct RegisteredEvidenceOptions {
   bool enabled = true;             ///< detect: on a moving camera whose reference images can be read
   int references = 3;              ///< at most this many references (best first)
   int working_width = 320;         ///< flow and differences at this width (the query's own when narrower)
+  /// OpenCV's DIS flow preset registering each reference: "ultrafast", "fast" or "medium"
+  /// (docs/scoring.md measures them).
+  std::string flow = "medium";
   double normalise_sigma = 6.0;    ///< local mean and contrast over a Gaussian of this (working pixels)
   double contrast_floor = 4.0;     ///< grey levels added to the local contrast (flat areas stay flat)
   double sigma = 3.0;              ///< smoothing of the normalised difference (working pixels)
@@ -56,7 +59,7 @@ struct RegisteredEvidenceOptions {
 
 /// Change evidence of a query against reference images of its place taken from elsewhere on
 /// the route (a moving camera; docs/scoring.md): each reference is registered onto the query
-/// by OpenCV's DIS optical flow (preset MEDIUM) at `working_width`; query and warped reference are
+/// by OpenCV's DIS optical flow (preset `flow`) at `working_width`; query and warped reference are
 /// each normalised by their local mean and contrast (so a darker, overcast or shadowed
 /// traversal of the same place is not a change); |difference| smoothed by `sigma`; the
 /// per-pixel minimum over references (a place one reference saw unoccluded is explained);

@@ -42,6 +42,8 @@ CHANGEDET_PYTHON_BINDINGS(10, image_difference) {
       .def_readwrite("references", &RegisteredEvidenceOptions::references, "at most this many references, best first")
       .def_readwrite("working_width", &RegisteredEvidenceOptions::working_width,
                      "flow and differences at this width, pixels (the query's own when narrower)")
+      .def_readwrite("flow", &RegisteredEvidenceOptions::flow,
+                     "DIS optical flow preset registering each reference: 'ultrafast', 'fast' or 'medium'")
       .def_readwrite("normalise_sigma", &RegisteredEvidenceOptions::normalise_sigma, "local normalisation window, working pixels")
       .def_readwrite("contrast_floor", &RegisteredEvidenceOptions::contrast_floor, "grey levels added to the local contrast")
       .def_readwrite("sigma", &RegisteredEvidenceOptions::sigma, "smoothing of the difference, working pixels")

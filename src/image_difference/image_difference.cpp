@@ -37,8 +37,9 @@ cv::Mat smoothed_abs_difference(const cv::Mat& a8, const cv::Mat& b8, double sig
 // The reference (grey, the query's size) warped onto the query by OpenCV's DIS optical flow
 // (preset MEDIUM) from the query to the reference: query pixel p sees reference pixel
 // p + flow(p); linear, replicated border.
-cv::Mat warped_by_flow(const cv::Mat& query_grey, const cv::Mat& reference_grey) {
-  cv::Ptr<cv::DISOpticalFlow> dis = cv::DISOpticalFlow::create(cv::DISOpticalFlow::PRESET_MEDIUM);
+cv::Mat warped_by_flow(const cv::Mat& query_grey, const cv::Mat& reference_grey,
+                       int preset = cv::DISOpticalFlow::PRESET_MEDIUM) {
+  cv::Ptr<cv::DISOpticalFlow> dis = cv::DISOpticalFlow::create(preset);
   cv::Mat flow;
   dis->calc(query_grey, reference_grey, flow);
   cv::Mat map(query_grey.size(), CV_32FC2);
@@ -84,6 +85,8 @@ void RegisteredEvidenceOptions::check() const {
   CHANGEDET_CHECK(references >= 1 && references <= 100, "RegisteredEvidenceOptions.references must be in [1, 100], got " << references);
   CHANGEDET_CHECK(working_width >= 32 && working_width <= 16384,
                   "RegisteredEvidenceOptions.working_width must be in [32, 16384] pixels, got " << working_width);
+  CHANGEDET_CHECK(flow == "ultrafast" || flow == "fast" || flow == "medium",
+                  "RegisteredEvidenceOptions.flow must be ultrafast, fast or medium, got '" << flow << "'");
   CHANGEDET_CHECK(std::isfinite(normalise_sigma) && normalise_sigma >= 0.5 && normalise_sigma <= 100,
                   "RegisteredEvidenceOptions.normalise_sigma must be in [0.5, 100], got " << normalise_sigma);
   CHANGEDET_CHECK(std::isfinite(contrast_floor) && contrast_floor >= 0.1 && contrast_floor <= 255,
@@ -133,6 +136,9 @@ cv::Mat registered_evidence(const cv::Mat& query, const std::vector<cv::Mat>& re
   else cv::resize(q_full, q, work, 0, 0, cv::INTER_AREA);
   const cv::Mat qn = locally_normalised(q, options.normalise_sigma, options.contrast_floor);
   const std::size_t count = std::min<std::size_t>(references.size(), static_cast<std::size_t>(options.references));
+  const int preset = options.flow == "ultrafast" ? cv::DISOpticalFlow::PRESET_ULTRAFAST
+                     : options.flow == "fast"    ? cv::DISOpticalFlow::PRESET_FAST
+                                                 : cv::DISOpticalFlow::PRESET_MEDIUM;
   std::vector<cv::Mat> grey(count);
   for (std::size_t r = 0; r < count; ++r) grey[r] = to_grey(references[r], "registered_evidence: reference");
   // One reference per stripe: the flows are independent, and each is too small to keep two
@@ -143,7 +149,7 @@ cv::Mat registered_evidence(const cv::Mat& query, const std::vector<cv::Mat>& re
       cv::Mat ref = grey[static_cast<std::size_t>(r)];
       if (ref.size() != work) cv::resize(ref, ref, work, 0, 0, ref.cols > work.width ? cv::INTER_AREA : cv::INTER_LINEAR);
       cv::Mat d;
-      cv::absdiff(qn, locally_normalised(warped_by_flow(q, ref), options.normalise_sigma, options.contrast_floor), d);
+      cv::absdiff(qn, locally_normalised(warped_by_flow(q, ref, preset), options.normalise_sigma, options.contrast_floor), d);
       if (options.sigma > 0) cv::GaussianBlur(d, d, cv::Size(), options.sigma, options.sigma, cv::BORDER_REPLICATE);
       diffs[static_cast<std::size_t>(r)] = d;
     }

@@ -513,6 +513,11 @@ TEST_CASE("read_options_file takes SPEC names and refuses typos", "[facade]") {
   set_option(s, "K", "7");
   set_option(s, "keyframe_mode", "every_n");
   REQUIRE(s.scorer.k == 7);
+  set_option(s, "registered_flow", "fast");
+  REQUIRE(s.registered.flow == "fast");
+  set_option(s, "registered_flow", "slow");
+  REQUIRE_THROWS_WITH(s.check(), Catch::Contains("ultrafast, fast or medium"));
+  set_option(s, "registered_flow", "medium");
   REQUIRE_THROWS_WITH(set_option(s, "K", "7.5"), Catch::Contains("integer"));
   REQUIRE_THROWS_WITH(set_option(s, "motion_prior", "2"), Catch::Contains("0 or 1"));
   REQUIRE_THROWS_WITH(set_option(s, "nope", "1"), Catch::Contains("nope"));

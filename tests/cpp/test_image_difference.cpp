@@ -82,7 +82,20 @@ TEST_CASE("registered_evidence: a new object against shifted, darker references;
   o = {};
   o.max_residual = -1;
   REQUIRE_THROWS_WITH(o.check(), Catch::Contains("max_residual"));
+  o = {};
+  o.flow = "slow";
+  REQUIRE_THROWS_WITH(o.check(), Catch::Contains("ultrafast, fast or medium"));
   REQUIRE_THROWS_AS(imgdiff::registered_evidence(cv::Mat(), refs), std::invalid_argument);
+  // The cheaper flow presets find the object too (a coarser flow: weaker, but the same peak).
+  for (const char* flow : {"fast", "ultrafast"}) {
+    o = {};
+    o.flow = flow;
+    const cv::Mat zf = imgdiff::registered_evidence(query, refs, o);
+    const auto vf = imgdiff::sample(zf, {{115, 85}, {40, 40}});
+    INFO(flow << ": inside " << vf[0] << ", outside " << vf[1]);
+    CHECK(vf[0] > 4);
+    CHECK(vf[1] < 3);
+  }
 }
 
 TEST_CASE("median_background removes an object that moves through a static view", "[image_difference]") {

@@ -151,6 +151,15 @@ def test_registered_reference_images(loop, detector):
     bad.working_width = 4
     with pytest.raises(ValueError, match="working_width"):
         cd.registered_evidence(img, refs, bad)
+    # a cheaper flow preset: the same kind of map, for less time (docs/scoring.md measures it)
+    fast = cd.RegisteredEvidenceOptions()
+    assert fast.flow == "medium"
+    fast.flow = "fast"
+    z_fast, residual_fast = cd.registered_evidence(img, refs, fast)
+    assert z_fast.shape == z.shape and residual_fast > 0
+    fast.flow = "slow"
+    with pytest.raises(ValueError, match="ultrafast, fast or medium"):
+        cd.registered_evidence(img, refs, fast)
 
 
 def test_bad_images_raise_value_error(detector):

@@ -242,6 +242,7 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
   else if (key == "registered_enabled") o.registered.enabled = flag();
   else if (key == "registered_references") o.registered.references = integer();
   else if (key == "registered_working_width") o.registered.working_width = integer();
+  else if (key == "registered_flow") o.registered.flow = value;
   else if (key == "registered_normalise_sigma") o.registered.normalise_sigma = number();
   else if (key == "registered_contrast_floor") o.registered.contrast_floor = number();
   else if (key == "registered_sigma") o.registered.sigma = number();
