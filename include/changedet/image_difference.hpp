@@ -8,6 +8,7 @@
 
 #include <cstdint>
 #include <optional>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -69,6 +70,32 @@ struct RegisteredEvidenceOptions {
 /// normalised difference before the z: how well the references explain the query (0 = exactly).
 cv::Mat registered_evidence(const cv::Mat& query, const std::vector<cv::Mat>& references,
                             const RegisteredEvidenceOptions& options = {}, double* residual = nullptr);
+
+/// registered_evidence in parts, so that several threads can register the references of one
+/// query (detect registers them beside the query's feature extraction): construct (checks
+/// the input as registered_evidence does), then register every reference, by index or by
+/// work() from any number of threads at once, then evidence() (the same map and residual
+/// as registered_evidence, whatever the threads).
+class RegistrationJob {
+ public:
+  RegistrationJob(const cv::Mat& query, const std::vector<cv::Mat>& references,
+                  const RegisteredEvidenceOptions& options = {});
+  ~RegistrationJob();
+  RegistrationJob(const RegistrationJob&) = delete;
+  RegistrationJob& operator=(const RegistrationJob&) = delete;
+  /// References to register (at most options.references).
+  int references() const;
+  /// Registers reference r (each r once; distinct r may run on threads at once).
+  void register_reference(int r);
+  /// Registers the references no caller has taken yet, until none is left.
+  void work();
+  /// The evidence once every reference is registered (throws before).
+  cv::Mat evidence(double* residual = nullptr) const;
+
+ private:
+  struct State;
+  std::unique_ptr<State> state_;
+};
 
 /// Per-pixel median of the frames' grey images (all one size; at least one).
 cv::Mat median_background(const std::vector<cv::Mat>& frames);

@@ -1,5 +1,6 @@
 // Image-difference baselines: flow-registered difference and median background.
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <limits>
 
@@ -121,48 +122,89 @@ float median_of_mat(const cv::Mat& m32) {
 }
 }  // namespace
 
-cv::Mat registered_evidence(const cv::Mat& query, const std::vector<cv::Mat>& references,
-                            const RegisteredEvidenceOptions& options, double* residual) {
+struct RegistrationJob::State {
+  RegisteredEvidenceOptions options;
+  cv::Size query_size;      // the query's own size (the evidence is returned at it)
+  cv::Size work;            // working size
+  cv::Mat q, qn;            // query at the working size, and locally normalised
+  int preset = cv::DISOpticalFlow::PRESET_MEDIUM;
+  std::vector<cv::Mat> grey;   // the references, grey
+  std::vector<cv::Mat> diffs;  // per reference, once registered
+  std::atomic<int> next{0};
+};
+
+RegistrationJob::RegistrationJob(const cv::Mat& query, const std::vector<cv::Mat>& references,
+                                 const RegisteredEvidenceOptions& options)
+    : state_(std::make_unique<State>()) {
   options.check();
   CHANGEDET_CHECK(!references.empty(), "registered_evidence: no reference images");
+  State& st = *state_;
+  st.options = options;
   const cv::Mat q_full = to_grey(query, "registered_evidence: query");
+  st.query_size = q_full.size();
   // One working width for every image size: the smoothing and normalisation windows are in
   // its pixels, and a 1024 px query costs what a 640 px one does.
   const double scale = std::min(1.0, static_cast<double>(options.working_width) / q_full.cols);
-  const cv::Size work(std::max(16, static_cast<int>(std::lround(q_full.cols * scale))),
-                      std::max(16, static_cast<int>(std::lround(q_full.rows * scale))));
-  cv::Mat q;
-  if (work == q_full.size()) q = q_full;
-  else cv::resize(q_full, q, work, 0, 0, cv::INTER_AREA);
-  const cv::Mat qn = locally_normalised(q, options.normalise_sigma, options.contrast_floor);
+  st.work = cv::Size(std::max(16, static_cast<int>(std::lround(q_full.cols * scale))),
+                     std::max(16, static_cast<int>(std::lround(q_full.rows * scale))));
+  if (st.work == q_full.size()) st.q = q_full;
+  else cv::resize(q_full, st.q, st.work, 0, 0, cv::INTER_AREA);
+  st.qn = locally_normalised(st.q, options.normalise_sigma, options.contrast_floor);
   const std::size_t count = std::min<std::size_t>(references.size(), static_cast<std::size_t>(options.references));
-  const int preset = options.flow == "ultrafast" ? cv::DISOpticalFlow::PRESET_ULTRAFAST
-                     : options.flow == "fast"    ? cv::DISOpticalFlow::PRESET_FAST
-                                                 : cv::DISOpticalFlow::PRESET_MEDIUM;
-  std::vector<cv::Mat> grey(count);
-  for (std::size_t r = 0; r < count; ++r) grey[r] = to_grey(references[r], "registered_evidence: reference");
-  // One reference per stripe: the flows are independent, and each is too small to keep two
-  // cores busy by itself.
-  std::vector<cv::Mat> diffs(count);
-  cv::parallel_for_(cv::Range(0, static_cast<int>(count)), [&](const cv::Range& range) {
-    for (int r = range.start; r < range.end; ++r) {
-      cv::Mat ref = grey[static_cast<std::size_t>(r)];
-      if (ref.size() != work) cv::resize(ref, ref, work, 0, 0, ref.cols > work.width ? cv::INTER_AREA : cv::INTER_LINEAR);
-      cv::Mat d;
-      cv::absdiff(qn, locally_normalised(warped_by_flow(q, ref, preset), options.normalise_sigma, options.contrast_floor), d);
-      if (options.sigma > 0) cv::GaussianBlur(d, d, cv::Size(), options.sigma, options.sigma, cv::BORDER_REPLICATE);
-      diffs[static_cast<std::size_t>(r)] = d;
-    }
-  }, static_cast<double>(count));
-  cv::Mat best = diffs[0];
-  for (std::size_t r = 1; r < count; ++r) cv::min(best, diffs[r], best);
+  st.preset = options.flow == "ultrafast" ? cv::DISOpticalFlow::PRESET_ULTRAFAST
+              : options.flow == "fast"    ? cv::DISOpticalFlow::PRESET_FAST
+                                          : cv::DISOpticalFlow::PRESET_MEDIUM;
+  st.grey.resize(count);
+  for (std::size_t r = 0; r < count; ++r) st.grey[r] = to_grey(references[r], "registered_evidence: reference");
+  st.diffs.resize(count);
+}
+
+RegistrationJob::~RegistrationJob() = default;
+
+int RegistrationJob::references() const { return static_cast<int>(state_->grey.size()); }
+
+void RegistrationJob::register_reference(int r) {
+  State& st = *state_;
+  CHANGEDET_CHECK(r >= 0 && r < references(), "RegistrationJob: no reference " << r);
+  cv::Mat ref = st.grey[static_cast<std::size_t>(r)];
+  if (ref.size() != st.work)
+    cv::resize(ref, ref, st.work, 0, 0, ref.cols > st.work.width ? cv::INTER_AREA : cv::INTER_LINEAR);
+  cv::Mat d;
+  cv::absdiff(st.qn,
+              locally_normalised(warped_by_flow(st.q, ref, st.preset), st.options.normalise_sigma,
+                                 st.options.contrast_floor),
+              d);
+  if (st.options.sigma > 0) cv::GaussianBlur(d, d, cv::Size(), st.options.sigma, st.options.sigma, cv::BORDER_REPLICATE);
+  st.diffs[static_cast<std::size_t>(r)] = d;
+}
+
+void RegistrationJob::work() {
+  for (int r = state_->next++; r < references(); r = state_->next++) register_reference(r);
+}
+
+cv::Mat RegistrationJob::evidence(double* residual) const {
+  const State& st = *state_;
+  for (const cv::Mat& d : st.diffs) CHANGEDET_CHECK(!d.empty(), "RegistrationJob::evidence: a reference is not registered yet");
+  cv::Mat best = st.diffs[0].clone();
+  for (std::size_t r = 1; r < st.diffs.size(); ++r) cv::min(best, st.diffs[r], best);
   const float median = median_of_mat(best);
   if (residual) *residual = median;
   cv::Mat dev = cv::abs(best - median);
   const float spread = std::max(1.4826f * median_of_mat(dev), 1e-6f);
   cv::Mat z = (best - median) / spread;
-  if (z.size() != q_full.size()) cv::resize(z, z, q_full.size(), 0, 0, cv::INTER_LINEAR);
+  if (z.size() != st.query_size) cv::resize(z, z, st.query_size, 0, 0, cv::INTER_LINEAR);
   return z;
+}
+
+cv::Mat registered_evidence(const cv::Mat& query, const std::vector<cv::Mat>& references,
+                            const RegisteredEvidenceOptions& options, double* residual) {
+  RegistrationJob job(query, references, options);
+  // One reference per stripe: the flows are independent, and each is too small to keep two
+  // cores busy by itself.
+  cv::parallel_for_(cv::Range(0, job.references()), [&](const cv::Range& range) {
+    for (int r = range.start; r < range.end; ++r) job.register_reference(r);
+  }, static_cast<double>(job.references()));
+  return job.evidence(residual);
 }
 
 namespace {

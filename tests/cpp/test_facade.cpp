@@ -579,7 +579,19 @@ TEST_CASE("concurrent_stages: the same map and the same detections as one stage 
       REQUIRE(a.features.size() == b.features.size());
       for (std::size_t i = 0; i < a.features.size(); ++i) REQUIRE(a.features[i].likelihood == b.features[i].likelihood);
       REQUIRE(a.regions.size() == b.regions.size());
-      REQUIRE(b.ms.at("total") <= b.ms.at("localize") + b.ms.at("extract") + b.ms.at("score") + 1e-6);
+      for (std::size_t i = 0; i < a.regions.size(); ++i) {
+        const Box &ra = a.regions[i].box, &rb = b.regions[i].box;
+        REQUIRE((ra.x0 == rb.x0 && ra.y0 == rb.y0 && ra.x1 == rb.x1 && ra.y1 == rb.y1));
+        REQUIRE(a.regions[i].score == b.regions[i].score);
+      }
+      // The concurrent path registers the references beside the extraction: the same evidence.
+      REQUIRE(b.ms.count("register") == 1);
+      REQUIRE(a.ms.count("register") == 0);
+      REQUIRE(a.registration_residual >= 0);
+      REQUIRE(a.registration_residual == b.registration_residual);
+      REQUIRE(a.registered_references == b.registered_references);
+      REQUIRE(b.ms.at("total") <=
+              b.ms.at("localize") + b.ms.at("register") + b.ms.at("extract") + b.ms.at("score") + 1e-6);
     }
   }
 

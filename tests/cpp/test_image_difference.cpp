@@ -1,4 +1,6 @@
 // The image-difference baselines on synthetic images with a known change.
+#include <thread>
+
 #include <opencv2/imgproc.hpp>
 
 #include "changedet/image_difference.hpp"
@@ -96,6 +98,44 @@ TEST_CASE("registered_evidence: a new object against shifted, darker references;
     CHECK(vf[0] > 4);
     CHECK(vf[1] < 3);
   }
+}
+
+TEST_CASE("RegistrationJob: registered in parts, from two threads, the same evidence as registered_evidence",
+          "[image_difference]") {
+  cv::Mat query = scene(0, 0);
+  std::vector<cv::Mat> refs;
+  for (const auto& [dx, dy] : {std::pair{3, 2}, std::pair{-2, 3}, std::pair{1, -2}}) {
+    cv::Mat r;
+    scene(dx, dy).convertTo(r, CV_8U, 0.7, 10);
+    refs.push_back(r);
+  }
+  cv::Mat patch(24, 24, CV_8U);
+  cv::RNG(7).fill(patch, cv::RNG::UNIFORM, 0, 255);
+  patch.copyTo(query(cv::Rect(60, 40, 24, 24)));
+  double want_residual = -1;
+  const cv::Mat want = imgdiff::registered_evidence(query, refs, {}, &want_residual);
+
+  imgdiff::RegistrationJob job(query, refs);
+  REQUIRE(job.references() == 3);
+  REQUIRE_THROWS_WITH(job.evidence(), Catch::Contains("not registered"));
+  std::thread other([&] { job.work(); });
+  job.work();
+  other.join();
+  double residual = -1;
+  const cv::Mat got = job.evidence(&residual);
+  REQUIRE(residual == want_residual);
+  REQUIRE(got.size() == want.size());
+  REQUIRE(cv::norm(got, want, cv::NORM_INF) == 0);
+  // At most options.references, each registered once by index; bad input as registered_evidence.
+  imgdiff::RegisteredEvidenceOptions two;
+  two.references = 2;
+  imgdiff::RegistrationJob first_two(query, refs, two);
+  REQUIRE(first_two.references() == 2);
+  first_two.register_reference(1);
+  first_two.register_reference(0);
+  REQUIRE(cv::norm(first_two.evidence(), imgdiff::registered_evidence(query, {refs[0], refs[1]}), cv::NORM_INF) == 0);
+  REQUIRE_THROWS_WITH(first_two.register_reference(2), Catch::Contains("no reference 2"));
+  REQUIRE_THROWS_WITH(imgdiff::RegistrationJob(query, {}), Catch::Contains("no reference"));
 }
 
 TEST_CASE("median_background removes an object that moves through a static view", "[image_difference]") {

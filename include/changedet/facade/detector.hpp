@@ -135,7 +135,7 @@ struct DetectionResult {
   std::vector<sbow::FeatureScore> features;   ///< every query feature with its likelihood
   std::vector<QueryResult> localization;      ///< top-R map frames with NBNN distances
   std::vector<int> references;                ///< keyframes used as references
-  std::map<std::string, double> ms;           ///< localize, extract, score, total
+  std::map<std::string, double> ms;           ///< localize, extract, score, total; register (the references registered beside the extraction, concurrent_stages)
   sbow::ScoreStats score_stats;               ///< the paper scorer's counts (when it ran)
   sbow::VerifiedScoreStats verified_stats;    ///< the verified scorer's counts (when it ran)
   /// Change regions grouped from the scored features, best first (query pixels).
@@ -460,8 +460,35 @@ class ChangeDetector {
     facade_detail::InFlightQuery in_flight;
     if (options_.concurrent_stages && in_flight.alone() && std::thread::hardware_concurrency() >= 2) {
       // BoLCF localization and the SBoW extraction need only the image: one on a second
-      // thread while this one extracts, each on one core.
-      std::future<void> localized = facade_detail::start_single_threaded(run_localize);
+      // thread while this one extracts, each on one core. A moving camera's references are
+      // known once localized and their registration needs no query features, so the second
+      // thread registers them too (extraction is the longer stage, most at 1024 px).
+      const bool register_early = options.scorer.value_or(options_.scorer_kind) == Scorer::Verified && !background_ &&
+                                  options_.registered.enabled;
+      const auto start = std::chrono::steady_clock::now();
+      std::vector<int> references;
+      std::promise<std::shared_ptr<imgdiff::RegistrationJob>> job_promise;
+      std::future<std::shared_ptr<imgdiff::RegistrationJob>> job_future = job_promise.get_future();
+      std::vector<cv::Mat> reference_grey;
+      std::future<void> localized = facade_detail::start_single_threaded([&] {
+        bool published = false;
+        try {
+          run_localize();
+          references = references_for(localization, options);
+          std::shared_ptr<imgdiff::RegistrationJob> job;
+          if (register_early && !references.empty()) {
+            reference_grey = reference_images(references);
+            if (!reference_grey.empty())
+              job = std::make_shared<imgdiff::RegistrationJob>(work, reference_grey, options_.registered);
+          }
+          job_promise.set_value(job);
+          published = true;
+          if (job) job->work();
+        } catch (...) {
+          if (!published) job_promise.set_value(nullptr);
+          throw;
+        }
+      });
       Timer t;
       std::optional<sbow::ImageFeatures> query;
       try {
@@ -471,11 +498,26 @@ class ChangeDetector {
         throw;
       }
       const double extract_ms = t.lap();
+      // Then this thread registers what the other has not taken yet.
+      const std::shared_ptr<imgdiff::RegistrationJob> job = job_future.get();
+      if (job) job->work();
       localized.get();
-      r = score_query(image, work, std::move(*query), references_for(localization, options), options);
+      std::optional<EarlyEvidence> early;
+      double register_ms = 0;
+      if (job) {
+        early.emplace();
+        double residual = 0;
+        cv::Mat map = job->evidence(&residual);
+        early->evidence = gated_evidence(std::move(map), residual, static_cast<int>(reference_grey.size()),
+                                         &early->registration);
+        const double ready_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+        register_ms = std::max(0.0, ready_ms - localize_ms);
+      }
+      r = score_query(image, work, std::move(*query), references, options, early ? &*early : nullptr);
       r.ms["extract"] = extract_ms;
-      // Wall time: the two stages overlapped.
-      r.ms["total"] = std::max(localize_ms, extract_ms) + r.ms["score"];
+      if (early) r.ms["register"] = register_ms;
+      // Wall time: the stages overlapped.
+      r.ms["total"] = std::max(localize_ms + register_ms, extract_ms) + r.ms["score"];
     } else {
       run_localize();
       r = detect_with_references(image, references_for(localization, options), options, work);
@@ -874,10 +916,33 @@ class ChangeDetector {
   }
 
  private:
+  // Image evidence of the default scorer beside the features: a static camera's background
+  // model, else (a moving camera) the references' images registered onto the query.
+  struct ImageEvidence {
+    cv::Mat map;            // CV_32F, the image's size
+    float blob_threshold = 0;
+    int blob_min_area = 1;
+    double weight = 0;      // bits per unit of evidence
+    float max_evidence = std::numeric_limits<float>::infinity();
+  };
+  // What image_evidence found out about registering the references (a moving camera).
+  struct Registration {
+    int references = 0;   // images registered and used (0: none read, off, or residual too high)
+    double residual = -1; // median normalised difference (-1: not registered)
+  };
+  // A moving camera's evidence computed before the query's features are (detect registers
+  // the references beside the extraction): what image_evidence would give for those
+  // references.
+  struct EarlyEvidence {
+    std::optional<ImageEvidence> evidence;
+    Registration registration;
+  };
+
   /// detect's scoring stage: the extracted `query` (of `work`, the image at the map's size)
   /// against the reference keyframes; ms holds "score" (and "localize" 0).
   DetectionResult score_query(const cv::Mat& image, const cv::Mat& work, sbow::ImageFeatures query,
-                              const std::vector<int>& references, const DetectOptions& options) const {
+                              const std::vector<int>& references, const DetectOptions& options,
+                              const EarlyEvidence* early = nullptr) const {
     DetectionResult r;
     r.image_size = image.size();
     r.scorer = options.scorer.value_or(options_.scorer_kind);
@@ -893,8 +958,11 @@ class ChangeDetector {
     std::optional<std::vector<imgdiff::ChangeBlob>> blobs;
     std::vector<float> added;  // image evidence in each score
     if (r.scorer == Scorer::Verified) {
-      sbow::VerifiedDetection vd = verified_detection(work, query, refs, options.use_motion_prior, &blobs,
-                                                      &r.registered_references, &r.registration_residual, &added);
+      Registration reg;
+      sbow::VerifiedDetection vd = verified_detection_with(background_.get(), work, query, refs, options.use_motion_prior,
+                                                           &blobs, nullptr, &reg, nullptr, &added, early);
+      r.registered_references = reg.references;
+      r.registration_residual = reg.residual;
       r.features = std::move(vd.scores);
       r.verified_stats = vd.stats;
     } else {
@@ -1156,28 +1224,19 @@ class ChangeDetector {
   std::shared_ptr<const sbow::ScoreCalibration> calibration_;
   int stale_calibration_revision_ = 0;
 
-  // Image evidence of the default scorer beside the features: a static camera's background
-  // model, else (a moving camera) the references' images registered onto the query.
-  struct ImageEvidence {
-    cv::Mat map;            // CV_32F, the image's size
-    float blob_threshold = 0;
-    int blob_min_area = 1;
-    double weight = 0;      // bits per unit of evidence
-    float max_evidence = std::numeric_limits<float>::infinity();
-  };
-  // What image_evidence found out about registering the references (a moving camera).
-  struct Registration {
-    int references = 0;   // images registered and used (0: none read, off, or residual too high)
-    double residual = -1; // median normalised difference (-1: not registered)
-  };
   // The reference keyframes' images as the map's frames name them (grey; at most
   // options_.registered.references, best first); those that cannot be read are left out.
   std::vector<cv::Mat> reference_images(const std::vector<const sbow::ImageFeatures*>& refs) const {
+    std::vector<int> frames;
+    for (const sbow::ImageFeatures* r : refs) frames.push_back(r->frame);
+    return reference_images(frames);
+  }
+  std::vector<cv::Mat> reference_images(const std::vector<int>& reference_frames) const {
     std::vector<std::string> paths;
-    for (const sbow::ImageFeatures* r : refs) {
+    for (int f : reference_frames) {
       if (static_cast<int>(paths.size()) >= options_.registered.references) break;
-      if (r->frame < 0 || r->frame >= static_cast<int>(frames_.size())) continue;
-      const std::string& path = frames_[static_cast<std::size_t>(r->frame)].image_path;
+      if (f < 0 || f >= static_cast<int>(frames_.size())) continue;
+      const std::string& path = frames_[static_cast<std::size_t>(f)].image_path;
       if (!path.empty()) paths.push_back(path);
     }
     // Decoded side by side: a JPEG decode is single-threaded.
@@ -1209,20 +1268,32 @@ class ChangeDetector {
       ev.weight = options_.background.weight;
       return ev;
     }
+    if (!options_.registered.enabled) return std::nullopt;  // before reading any image
+    return registered_image_evidence(image, given_images ? *given_images : reference_images(refs), registration);
+  }
+  // A moving camera's evidence: the reference images registered onto the query.
+  std::optional<ImageEvidence> registered_image_evidence(const cv::Mat& image, const std::vector<cv::Mat>& images,
+                                                         Registration* registration) const {
     if (!options_.registered.enabled) return std::nullopt;
-    std::vector<cv::Mat> images = given_images ? *given_images : reference_images(refs);
     if (images.empty()) return std::nullopt;
     double residual = 0;
-    ev.map = imgdiff::registered_evidence(image, images, options_.registered, &residual);
+    cv::Mat map = imgdiff::registered_evidence(image, images, options_.registered, &residual);
+    return gated_evidence(std::move(map), residual, static_cast<int>(images.size()), registration);
+  }
+  // The registered evidence of `count` references as the scorer uses it, or none when their
+  // residual says they do not explain the query.
+  std::optional<ImageEvidence> gated_evidence(cv::Mat map, double residual, int count, Registration* registration) const {
     if (registration) registration->residual = residual;
     // References that do not explain the query (too far, another season or time of day):
     // their differences are everywhere, and the features alone decide.
     if (!(residual <= options_.registered.max_residual)) return std::nullopt;
+    ImageEvidence ev;
+    ev.map = std::move(map);
     ev.blob_threshold = options_.registered.blob_threshold;
     ev.blob_min_area = options_.registered.blob_min_area;
     ev.weight = options_.registered.weight;
     ev.max_evidence = options_.registered.max_evidence;
-    if (registration) registration->references = static_cast<int>(images.size());
+    if (registration) registration->references = count;
     return ev;
   }
 
@@ -1238,14 +1309,21 @@ class ChangeDetector {
                                                   std::vector<float>* point_evidence = nullptr,
                                                   Registration* registration = nullptr,
                                                   const std::vector<cv::Mat>* given_images = nullptr,
-                                                  std::vector<float>* added_evidence = nullptr) const {
+                                                  std::vector<float>* added_evidence = nullptr,
+                                                  const EarlyEvidence* early = nullptr) const {
     sbow::ScorerOptions so = options_.scorer;
     so.use_motion_prior = so.use_motion_prior && use_motion_prior && prior_ != nullptr;
     if (blobs) blobs->reset();
     if (point_evidence) point_evidence->clear();
     if (registration) *registration = Registration{};
     if (added_evidence) added_evidence->clear();
-    const std::optional<ImageEvidence> ev = image_evidence(background, image, refs, given_images, registration);
+    std::optional<ImageEvidence> computed;
+    if (early) {
+      if (registration) *registration = early->registration;
+    } else {
+      computed = image_evidence(background, image, refs, given_images, registration);
+    }
+    const std::optional<ImageEvidence>& ev = early ? early->evidence : computed;
     if (!ev)
       return sbow::detect_verified(image, query, refs, *extractor_, so.use_motion_prior ? prior_.get() : nullptr, so,
                                    options_.verified);
