@@ -118,6 +118,32 @@ def test_regions_as_a_notebook_user_reads_them(loop, detector):
     assert rb.xy[:, 0].max() < big.shape[1] and rb.xy[:, 1].max() < big.shape[0]
 
 
+def test_a_moved_maps_references_are_left_out_quietly(small_map, tmp_path, capfd):
+    """The map names its frames' image files; when they are gone (the map was copied without its
+    images) detect still works on the features alone, and says so, without a warning per file."""
+    import shutil
+
+    data, _ = small_map
+    copy = tmp_path / "street"
+    shutil.copytree(data, copy)
+    opt = cd.ChangeDetectorOptions()
+    opt.motion_prior.database_size = 500
+    opt.motion_prior.rounds = 2
+    opt.motion_prior.words = 50
+    opt.bolcf.vocabulary.words = 64
+    det = cd.ChangeDetector(opt)
+    det.build_map(cd.Sequence.open(str(copy)))
+    query = cd.Sequence.open(str(copy)).load_image(30)
+    with_images = det.detect(query, cd.DetectOptions())
+    assert with_images.registration_residual > 0
+    (copy / "images").rename(tmp_path / "elsewhere")
+    capfd.readouterr()
+    moved = det.detect(query, cd.DetectOptions())
+    assert moved.registered_references == 0 and moved.registration_residual == -1
+    assert len(moved.features) > 0 and moved.references == with_images.references
+    assert "imread" not in capfd.readouterr().err
+
+
 def test_registered_reference_images(loop, detector):
     """A moving camera: the reference keyframes' images (read from the map's frame paths) are
     registered onto the query; the result says how many and how well."""

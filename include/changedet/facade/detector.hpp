@@ -1243,8 +1243,11 @@ class ChangeDetector {
     std::vector<cv::Mat> decoded(paths.size());
     cv::parallel_for_(cv::Range(0, static_cast<int>(paths.size())), [&](const cv::Range& range) {
       for (int i = range.start; i < range.end; ++i) {
+        // Our reader: a missing or damaged file is an exception here, where cv::imread would
+        // also print OpenCV's warning on stderr at every query of a moved map.
         try {
-          decoded[static_cast<std::size_t>(i)] = cv::imread(paths[static_cast<std::size_t>(i)], cv::IMREAD_GRAYSCALE);
+          decoded[static_cast<std::size_t>(i)] = read_image_file(paths[static_cast<std::size_t>(i)], cv::IMREAD_GRAYSCALE);
+        } catch (const IoError&) {
         } catch (const cv::Exception&) {
         }
       }
