@@ -72,6 +72,24 @@ def _test_tmp():
     return d
 
 
+def _small_map_options():
+    """The detector options of small_map's map (a small vocabulary and motion prior)."""
+    import changedet as cd
+
+    opt = cd.ChangeDetectorOptions()
+    opt.motion_prior.database_size = 500
+    opt.motion_prior.rounds = 2
+    opt.motion_prior.words = 50
+    opt.bolcf.vocabulary.words = 64
+    return opt
+
+
+@pytest.fixture
+def small_map_options():
+    """small_map's options, for a test that builds a map of its own from the same street."""
+    return _small_map_options()
+
+
 @pytest.fixture(scope="session")
 def small_map():
     """(dataset folder, map path): a 60-frame simulated street at 320x240 and its map (small
@@ -101,12 +119,7 @@ def small_map():
             o.frames = 60
             o.seed = 5
             cd.sim.simulate(str(data), options=o)
-            opt = cd.ChangeDetectorOptions()
-            opt.motion_prior.database_size = 500
-            opt.motion_prior.rounds = 2
-            opt.motion_prior.words = 50
-            opt.bolcf.vocabulary.words = 64
-            det = cd.ChangeDetector(opt)
+            det = cd.ChangeDetector(_small_map_options())
             det.build_map(cd.Sequence.open(str(data)))
             det.save(str(path))
             (root / "DONE").write_text("ok\n")

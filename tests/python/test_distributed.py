@@ -16,6 +16,7 @@ distributed = pytest.importorskip("distributed", reason="python3-distributed is 
 
 import changedet as cd  # noqa: E402
 import changedet.distributed as cdd  # noqa: E402
+from conftest import _small_map_options  # noqa: E402
 
 # distributed 2022.12 on tornado 6.2 warns from inside LocalCluster; not ours to fix.
 pytestmark = pytest.mark.filterwarnings("ignore:make_current is deprecated:DeprecationWarning")
@@ -25,13 +26,8 @@ FRAMES = 36
 
 
 def small_options():
-    """Map options small enough for tests (the facade tests' sizes)."""
-    opt = cd.ChangeDetectorOptions()
-    opt.motion_prior.database_size = 500
-    opt.motion_prior.rounds = 2
-    opt.motion_prior.words = 50
-    opt.bolcf.vocabulary.words = 64
-    return opt
+    """Map options small enough for tests (small_map's, conftest.py)."""
+    return _small_map_options()
 
 
 def map_content(path):

@@ -118,7 +118,7 @@ def test_regions_as_a_notebook_user_reads_them(loop, detector):
     assert rb.xy[:, 0].max() < big.shape[1] and rb.xy[:, 1].max() < big.shape[0]
 
 
-def test_a_moved_maps_references_are_left_out_quietly(small_map, tmp_path, capfd):
+def test_a_moved_maps_references_are_left_out_quietly(small_map, small_map_options, tmp_path, capfd):
     """The map names its frames' image files; when they are gone (the map was copied without its
     images) detect still works on the features alone, and says so, without a warning per file."""
     import shutil
@@ -126,12 +126,7 @@ def test_a_moved_maps_references_are_left_out_quietly(small_map, tmp_path, capfd
     data, _ = small_map
     copy = tmp_path / "street"
     shutil.copytree(data, copy)
-    opt = cd.ChangeDetectorOptions()
-    opt.motion_prior.database_size = 500
-    opt.motion_prior.rounds = 2
-    opt.motion_prior.words = 50
-    opt.bolcf.vocabulary.words = 64
-    det = cd.ChangeDetector(opt)
+    det = cd.ChangeDetector(small_map_options)
     det.build_map(cd.Sequence.open(str(copy)))
     query = cd.Sequence.open(str(copy)).load_image(30)
     with_images = det.detect(query, cd.DetectOptions())
