@@ -36,8 +36,8 @@ cv::Mat smoothed_abs_difference(const cv::Mat& a8, const cv::Mat& b8, double sig
   return d;
 }
 // The reference (grey, the query's size) warped onto the query by OpenCV's DIS optical flow
-// (preset MEDIUM) from the query to the reference: query pixel p sees reference pixel
-// p + flow(p); linear, replicated border.
+// (`preset`: flow_difference's baseline keeps MEDIUM) from the query to the reference: query
+// pixel p sees reference pixel p + flow(p); linear, replicated border.
 cv::Mat warped_by_flow(const cv::Mat& query_grey, const cv::Mat& reference_grey,
                        int preset = cv::DISOpticalFlow::PRESET_MEDIUM) {
   cv::Ptr<cv::DISOpticalFlow> dis = cv::DISOpticalFlow::create(preset);

@@ -121,11 +121,6 @@ def test_extractor_and_localizer_on_real_images(shared_data, tmp_path):
     seq = cd.Sequence.open(str(kitti))
     f = ex.extract(seq.load_image(0))
     assert f.descriptors.shape == (169, ex.dimension) and f.positions.shape == (169, 2)
-    # The built-in grid works on gray: a map build decodes its frames gray (cv2.IMREAD_GRAYSCALE),
-    # which gives the descriptors of the colour image's gray up to the decoder's rounding.
-    assert ex.decode_flags == 0
-    g = ex.extract(seq.load_image(0, gray=True))
-    assert np.abs(g.descriptors - f.descriptors).max() < 0.05
     vocab, st = cd.train_vocabulary(seq, ex)
     assert st.descriptors == 169 * len(seq)
     loc = cd.BolcfLocalizer(ex.options, vocab)
@@ -135,6 +130,18 @@ def test_extractor_and_localizer_on_real_images(shared_data, tmp_path):
     for i in range(10):
         os.symlink(gp / "ref" / f"{i}.jpg", ref / f"{i:06d}.jpg")
     refs = cd.Sequence.open(str(tmp_path / "ref"))
+    # The built-in grid works on gray: a map build decodes its frames gray (cv2.IMREAD_GRAYSCALE).
+    # On a colour JPEG the decoder's own luma differs from the gray of its decoded colours by a
+    # level or two, so the descriptors are nearly, not exactly, those of the colour image.
+    assert ex.decode_flags == 0
+    day = tmp_path / "day" / "images"
+    day.mkdir(parents=True)
+    os.symlink(gp / "query" / "0.jpg", day / "000000.jpg")  # in colour (the night frames are grey)
+    day_seq = cd.Sequence.open(str(tmp_path / "day"))
+    colour, grey = day_seq.load_image(0), day_seq.load_image(0, gray=True)
+    assert colour.ndim == 3 and grey.ndim == 2
+    d_colour, d_grey = ex.extract(colour).descriptors, ex.extract(grey).descriptors
+    assert 0 < np.abs(d_grey - d_colour).max() < 0.05
     for i in range(10):
         loc.add_image(i, refs.load_image(i))
     queries = tmp_path / "query" / "images"

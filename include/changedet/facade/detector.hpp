@@ -470,6 +470,7 @@ class ChangeDetector {
       std::promise<std::shared_ptr<imgdiff::RegistrationJob>> job_promise;
       std::future<std::shared_ptr<imgdiff::RegistrationJob>> job_future = job_promise.get_future();
       std::vector<cv::Mat> reference_grey;
+      bool early_tried = false;  // the references were read (none may have been readable)
       std::future<void> localized = facade_detail::start_single_threaded([&] {
         bool published = false;
         try {
@@ -480,6 +481,7 @@ class ChangeDetector {
             reference_grey = reference_images(references);
             if (!reference_grey.empty())
               job = std::make_shared<imgdiff::RegistrationJob>(work, reference_grey, options_.registered);
+            early_tried = true;
           }
           job_promise.set_value(job);
           published = true;
@@ -502,20 +504,21 @@ class ChangeDetector {
       const std::shared_ptr<imgdiff::RegistrationJob> job = job_future.get();
       if (job) job->work();
       localized.get();
+      // No readable reference image is an answer too (no evidence), not a reason to read
+      // them again in the scorer.
       std::optional<EarlyEvidence> early;
+      if (early_tried) early.emplace();
       double register_ms = 0;
       if (job) {
-        early.emplace();
         double residual = 0;
         cv::Mat map = job->evidence(&residual);
-        early->evidence = gated_evidence(std::move(map), residual, static_cast<int>(reference_grey.size()),
-                                         &early->registration);
+        early->evidence = gated_evidence(std::move(map), residual, job->references(), &early->registration);
         const double ready_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
         register_ms = std::max(0.0, ready_ms - localize_ms);
       }
       r = score_query(image, work, std::move(*query), references, options, early ? &*early : nullptr);
       r.ms["extract"] = extract_ms;
-      if (early) r.ms["register"] = register_ms;
+      if (job) r.ms["register"] = register_ms;
       // Wall time: the stages overlapped.
       r.ms["total"] = std::max(localize_ms + register_ms, extract_ms) + r.ms["score"];
     } else {
@@ -1271,17 +1274,15 @@ class ChangeDetector {
       ev.weight = options_.background.weight;
       return ev;
     }
+    // A moving camera: the reference images registered onto the query.
     if (!options_.registered.enabled) return std::nullopt;  // before reading any image
-    return registered_image_evidence(image, given_images ? *given_images : reference_images(refs), registration);
-  }
-  // A moving camera's evidence: the reference images registered onto the query.
-  std::optional<ImageEvidence> registered_image_evidence(const cv::Mat& image, const std::vector<cv::Mat>& images,
-                                                         Registration* registration) const {
-    if (!options_.registered.enabled) return std::nullopt;
+    const std::vector<cv::Mat> read = given_images ? std::vector<cv::Mat>{} : reference_images(refs);
+    const std::vector<cv::Mat>& images = given_images ? *given_images : read;
     if (images.empty()) return std::nullopt;
     double residual = 0;
     cv::Mat map = imgdiff::registered_evidence(image, images, options_.registered, &residual);
-    return gated_evidence(std::move(map), residual, static_cast<int>(images.size()), registration);
+    const int used = std::min(static_cast<int>(images.size()), options_.registered.references);
+    return gated_evidence(std::move(map), residual, used, registration);
   }
   // The registered evidence of `count` references as the scorer uses it, or none when their
   // residual says they do not explain the query.
