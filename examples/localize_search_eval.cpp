@@ -71,12 +71,13 @@ int main(int argc, char** argv) {
     const BolcfLocalizer& loc = det.localizer();
     const Vocabulary& voc = loc.vocabulary();
     std::vector<Setting> settings = {
-        {"FLANN 512 checks, 32 words, rerank 50 (previous default)", make(WordSearch::Flann, 512, 32, 50)},
-        {"tree 512 checks, 128 words, rerank 50 (default)", make(WordSearch::VocabularyTree, 512, 128, 50)},
+        {"FLANN 512 checks, 32 words, rerank 50 (the default before the tree search)", make(WordSearch::Flann, 512, 32, 50)},
+        {"tree 512 checks, 128 words, rerank 50 (the default before 2026-12-22)", make(WordSearch::VocabularyTree, 512, 128, 50)},
+        {"tree 256 checks, 64 words, rerank 50", make(WordSearch::VocabularyTree, 256, 64, 50)},
+        {"tree 192 checks, 48 words, rerank 50 (default)", make(WordSearch::VocabularyTree, 192, 48, 50)},
+        {"tree 128 checks, 32 words, rerank 50", make(WordSearch::VocabularyTree, 128, 32, 50)},
         {"tree 512 checks, 32 words, rerank 50", make(WordSearch::VocabularyTree, 512, 32, 50)},
         {"tree 1024 checks, 128 words, rerank 50", make(WordSearch::VocabularyTree, 1024, 128, 50)},
-        {"tree 512 checks, 128 words, rerank 100", make(WordSearch::VocabularyTree, 512, 128, 100)},
-        {"FLANN 2048 checks, 128 words, rerank 50", make(WordSearch::Flann, 2048, 128, 50)},
     };
     // One-time costs: FLANN's kd-trees and the lower-bound projection are built on first use.
     double t0 = wall_ms();

@@ -2,6 +2,7 @@
 // frame, query latency) at 1k, 10k and 100k frames, and the map file's bytes.
 //
 //   example_map_growth MAP [VOCABULARY] [--sizes 1000,10000,100000] [--queries 20]
+//                      [--knn-words W] [--tree-checks C]   (the search's, default the map's)
 //
 // The frames beyond the real map's are synthetic: copies of its route whose word codes go
 // through a random permutation of the vocabulary per copy (the same number of words per
@@ -57,19 +58,25 @@ std::vector<int> parse_sizes(const std::string& s) {
 int main(int argc, char** argv) {
   try {
     if (argc < 2) {
-      std::cerr << "usage: example_map_growth MAP [VOCABULARY] [--sizes 1000,10000,100000] [--queries 20]\n";
+      std::cerr << "usage: example_map_growth MAP [VOCABULARY] [--sizes 1000,10000,100000] [--queries 20] "
+                   "[--knn-words W] [--tree-checks C]\n";
       return 2;
     }
     std::string map_path = argv[1], vocab_path;
     std::vector<int> sizes{1000, 10000, 100000};
-    int queries = 20;
+    int queries = 20, knn_words = 0, tree_checks = 0;
     for (int i = 2; i < argc; ++i) {
       const std::string a = argv[i];
       if (a == "--sizes" && i + 1 < argc) sizes = parse_sizes(argv[++i]);
       else if (a == "--queries" && i + 1 < argc) queries = std::stoi(argv[++i]);
+      else if (a == "--knn-words" && i + 1 < argc) knn_words = std::stoi(argv[++i]);
+      else if (a == "--tree-checks" && i + 1 < argc) tree_checks = std::stoi(argv[++i]);
       else vocab_path = a;
     }
-    const ChangeDetector det = ChangeDetector::load(map_path, vocab_path);
+    ChangeDetector det = ChangeDetector::load(map_path, vocab_path);
+    if (knn_words > 0) det.mutable_options().localization.knn_words = knn_words;
+    if (tree_checks > 0) det.mutable_options().localization.tree_checks = tree_checks;
+    det.options().localization.check();
     const BolcfIndex& real = det.localizer().index();
     const auto vocab = real.vocabulary_ptr();
     const std::size_t route = real.size();

@@ -329,10 +329,10 @@ struct QueryOptions {
   int top_r = 10;            ///< SPEC R
   bool exact = false;        ///< brute-force NBNN over every allowed map image
   // fast search
-  int knn_words = 128;       ///< nearest words looked up per query feature
+  int knn_words = 48;        ///< nearest words looked up per query feature (docs/bolcf.md, "Fewer words")
   /// How those nearest words are found (vocabularies above 2,048 words; smaller: exact).
   WordSearch word_search = WordSearch::VocabularyTree;
-  int tree_checks = 512;     ///< VocabularyTree: words examined per nearest-word search
+  int tree_checks = 192;     ///< VocabularyTree: words examined per nearest-word search
   int flann_checks = 512;    ///< Flann: leaves checked per nearest-word search
   int max_rerank = 50;       ///< exact re-rankings at most (in bound order; at least top_r)
   // exclusion: frames f with |f - exclude_frame| <= exclusion are left out (SPEC: 400)

@@ -86,7 +86,7 @@ def test_word_search_methods_agree_with_brute_force():
         fast = index.query(q, options=cd.QueryOptions(top_r=5, word_search=method))
         assert fast[0].frame == 40 and fast[0].distance == exact[0].distance
     o = cd.QueryOptions()
-    assert o.word_search == cd.WordSearch.VOCABULARY_TREE and o.tree_checks == 512 and o.knn_words == 128
+    assert o.word_search == cd.WordSearch.VOCABULARY_TREE and o.tree_checks == 192 and o.knn_words == 48
     with pytest.raises(ValueError, match="tree_checks"):
         cd.QueryOptions(tree_checks=0).check()
 

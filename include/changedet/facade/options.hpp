@@ -178,6 +178,9 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
     return v == 1;
   };
   if (key == "R") o.localization.top_r = integer();
+  else if (key == "knn_words") o.localization.knn_words = integer();
+  else if (key == "tree_checks") o.localization.tree_checks = integer();
+  else if (key == "max_rerank") o.localization.max_rerank = integer();
   else if (key == "K") o.scorer.k = integer();
   else if (key == "B") o.bits = integer();
   else if (key == "Tm") o.motion_prior.tm = number();
