@@ -89,6 +89,9 @@ class RegistrationJob {
   void register_reference(int r);
   /// Registers the references no caller has taken yet, until none is left.
   void work();
+  /// References no work() call has taken yet (a caller deciding what to do first;
+  /// register_reference by index does not count).
+  int untaken() const;
   /// The evidence once every reference is registered (throws before).
   cv::Mat evidence(double* residual = nullptr) const;
 

@@ -379,6 +379,41 @@ VerifiedDetection detect_verified(const cv::Mat& image, const ImageFeatures& que
                                   const VerifiedScorerOptions& options = {},
                                   const std::vector<Keypoint>& extra_points = {});
 
+/// detect_verified in two steps, for a caller whose extra points come later (the facade's
+/// detect registers the reference images while this runs): prepare_verified fits the
+/// geometry and describes the probe points, which needs no image evidence; finish_verified
+/// describes the extra points (a second pass over the image's scale space, only when there
+/// are any) and scores. The result equals detect_verified's with the same extra points. The
+/// query's and the references' features must stay alive until finish_verified.
+class VerifiedPlan {
+ public:
+  VerifiedPlan(VerifiedPlan&&) noexcept;
+  VerifiedPlan& operator=(VerifiedPlan&&) noexcept;
+  ~VerifiedPlan();
+  /// The query's features, then its probe points.
+  const ImageFeatures& points() const;
+  /// Probe points appended so far.
+  std::size_t probes() const;
+
+ private:
+  struct Impl;
+  explicit VerifiedPlan(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+  friend VerifiedPlan prepare_verified(const cv::Mat&, const ImageFeatures&, const std::vector<const ImageFeatures*>&,
+                                       const FeatureExtractor&, const VerifiedScorerOptions&);
+  friend VerifiedDetection finish_verified(VerifiedPlan, const cv::Mat&, const FeatureExtractor&,
+                                           const MotionAnomalyTest*, const ScorerOptions&,
+                                           const std::vector<Keypoint>&);
+};
+
+VerifiedPlan prepare_verified(const cv::Mat& image, const ImageFeatures& query,
+                              const std::vector<const ImageFeatures*>& references, const FeatureExtractor& extractor,
+                              const VerifiedScorerOptions& options = {});
+/// `image` must be the one given to prepare_verified; `plan` is used up.
+VerifiedDetection finish_verified(VerifiedPlan plan, const cv::Mat& image, const FeatureExtractor& extractor,
+                                  const MotionAnomalyTest* prior, const ScorerOptions& paper_options = {},
+                                  const std::vector<Keypoint>& extra_points = {});
+
 // ---- Calibration: what a score means ---------------------------------------------------
 
 /// The null distribution of a scorer's scores on one map: how its static features score. A

@@ -182,6 +182,8 @@ void RegistrationJob::work() {
   for (int r = state_->next++; r < references(); r = state_->next++) register_reference(r);
 }
 
+int RegistrationJob::untaken() const { return std::max(0, references() - state_->next.load()); }
+
 cv::Mat RegistrationJob::evidence(double* residual) const {
   const State& st = *state_;
   for (const cv::Mat& d : st.diffs) CHANGEDET_CHECK(!d.empty(), "RegistrationJob::evidence: a reference is not registered yet");

@@ -636,26 +636,10 @@ void check_probe_inputs(const cv::Mat& image, const ImageFeatures& query) {
                                                                    << image.rows);
 }
 
-// The query's features followed by the probe points of `g` (fitted on the query).
-ImageFeatures with_probes(const cv::Mat& image, const ImageFeatures& query, const Geometry& g,
-                          const FeatureExtractor& extractor, const VerifiedScorerOptions& options, std::size_t* added,
-                          const std::vector<Keypoint>& extra = {}) {
-  ImageFeatures out = query;
-  if (added) *added = 0;
-  // Extra points are described with the probes: one pass over the image's scale space.
-  const auto describe_with_extra = [&](std::vector<Keypoint> points) {
-    points.insert(points.end(), extra.begin(), extra.end());
-    if (points.empty()) return;
-    const ImageFeatures described = extractor.describe(image, points);
-    out.keypoints.insert(out.keypoints.end(), described.keypoints.begin(), described.keypoints.end());
-    out.codes.append(described.codes);
-    out.check();
-    if (added) *added = points.size();
-  };
-  if (query.empty() || g.refs.empty() || options.max_probes == 0 || !options.probes) {
-    describe_with_extra({});
-    return out;
-  }
+// The probe points of `g` (fitted on the query): where the references expect structure
+// the query's own keypoints do not already cover.
+std::vector<Keypoint> select_probes(const ImageFeatures& query, const Geometry& g, const VerifiedScorerOptions& options) {
+  if (query.empty() || g.refs.empty() || options.max_probes == 0 || !options.probes) return {};
   const float width = static_cast<float>(query.image_width), height = static_cast<float>(query.image_height);
   // Occupied (place, scale) cells: existing keypoints and accepted probes.
   const float cell = std::max(2.0f, static_cast<float>(options.probe_spacing * width));
@@ -710,7 +694,29 @@ ImageFeatures with_probes(const cv::Mat& image, const ImageFeatures& query, cons
       probes.push_back(k);
     }
   }
-  describe_with_extra(std::move(probes));
+  return probes;
+}
+
+// Describes `points` in `image` and appends them to `out`.
+void append_described(ImageFeatures& out, const cv::Mat& image, const FeatureExtractor& extractor,
+                      const std::vector<Keypoint>& points) {
+  if (points.empty()) return;
+  const ImageFeatures described = extractor.describe(image, points);
+  out.keypoints.insert(out.keypoints.end(), described.keypoints.begin(), described.keypoints.end());
+  out.codes.append(described.codes);
+  out.check();
+}
+
+// The query's features followed by the probe points of `g` (fitted on the query), then
+// `extra`: described together, one pass over the image's scale space.
+ImageFeatures with_probes(const cv::Mat& image, const ImageFeatures& query, const Geometry& g,
+                          const FeatureExtractor& extractor, const VerifiedScorerOptions& options, std::size_t* added,
+                          const std::vector<Keypoint>& extra = {}) {
+  ImageFeatures out = query;
+  std::vector<Keypoint> points = select_probes(query, g, options);
+  points.insert(points.end(), extra.begin(), extra.end());
+  append_described(out, image, extractor, points);
+  if (added) *added = points.size();
   return out;
 }
 
@@ -758,6 +764,74 @@ VerifiedDetection detect_verified(const cv::Mat& image, const ImageFeatures& que
   out.scores = score_with_geometry(out.points, std::move(g), references, prior, paper_options, options, &out.stats, t0);
   out.stats.ms_geometry = ms_geometry;
   out.stats.ms_probes = ms_probes;
+  return out;
+}
+
+struct VerifiedPlan::Impl {
+  Geometry geometry;
+  ImageFeatures points;
+  std::vector<const ImageFeatures*> references;
+  VerifiedScorerOptions options;
+  std::size_t probes = 0;
+  double ms_geometry = 0, ms_probes = 0, ms = 0;
+};
+
+VerifiedPlan::VerifiedPlan(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+VerifiedPlan::VerifiedPlan(VerifiedPlan&&) noexcept = default;
+VerifiedPlan& VerifiedPlan::operator=(VerifiedPlan&&) noexcept = default;
+VerifiedPlan::~VerifiedPlan() = default;
+const ImageFeatures& VerifiedPlan::points() const {
+  CHANGEDET_CHECK(impl_ != nullptr, "VerifiedPlan: used up by finish_verified");
+  return impl_->points;
+}
+std::size_t VerifiedPlan::probes() const {
+  CHANGEDET_CHECK(impl_ != nullptr, "VerifiedPlan: used up by finish_verified");
+  return impl_->probes;
+}
+
+VerifiedPlan prepare_verified(const cv::Mat& image, const ImageFeatures& query,
+                              const std::vector<const ImageFeatures*>& references, const FeatureExtractor& extractor,
+                              const VerifiedScorerOptions& options) {
+  const auto t0 = std::chrono::steady_clock::now();
+  options.check();
+  query.check();
+  check_probe_inputs(image, query);
+  auto p = std::make_unique<VerifiedPlan::Impl>();
+  p->options = options;
+  p->references = references;
+  p->geometry = fit_geometry(query, references, options, "prepare_verified");
+  p->ms_geometry = ms_since(t0);
+  const auto t1 = std::chrono::steady_clock::now();
+  p->points = with_probes(image, query, p->geometry, extractor, options, &p->probes);
+  p->ms_probes = ms_since(t1);
+  p->ms = ms_since(t0);
+  return VerifiedPlan(std::move(p));
+}
+
+VerifiedDetection finish_verified(VerifiedPlan plan, const cv::Mat& image, const FeatureExtractor& extractor,
+                                  const MotionAnomalyTest* prior, const ScorerOptions& paper_options,
+                                  const std::vector<Keypoint>& extra_points) {
+  CHANGEDET_CHECK(plan.impl_ != nullptr, "finish_verified: the plan was used up already");
+  VerifiedPlan::Impl& p = *plan.impl_;
+  const auto t1 = std::chrono::steady_clock::now();
+  check_image(image, "finish_verified: image");
+  CHANGEDET_CHECK(p.points.image_width == image.cols && p.points.image_height == image.rows,
+                  "finish_verified: the plan is of a " << p.points.image_width << "x" << p.points.image_height
+                                                       << " image, the image is " << image.cols << "x" << image.rows);
+  VerifiedDetection out;
+  out.points = std::move(p.points);
+  append_described(out.points, image, extractor, extra_points);
+  out.probes = p.probes + extra_points.size();
+  const double ms_extra = ms_since(t1);
+  // ms_total counts both steps, not the time between them.
+  const auto t0 = std::chrono::steady_clock::now() -
+                  std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                      std::chrono::duration<double, std::milli>(p.ms + ms_extra));
+  out.scores = score_with_geometry(out.points, std::move(p.geometry), p.references, prior, paper_options, p.options,
+                                   &out.stats, t0);
+  out.stats.ms_geometry = p.ms_geometry;
+  out.stats.ms_probes = p.ms_probes + ms_extra;
+  plan.impl_.reset();
   return out;
 }
 

@@ -587,11 +587,15 @@ TEST_CASE("concurrent_stages: the same map and the same detections as one stage 
       // The concurrent path registers the references beside the extraction: the same evidence.
       REQUIRE(b.ms.count("register") == 1);
       REQUIRE(a.ms.count("register") == 0);
+      // (Whether it also prepares the verified scorer's geometry and probes before the evidence
+      // depends on how far the other thread got; the results are the same either way.)
+      const double prepare_ms = b.ms.count("prepare") ? b.ms.at("prepare") : 0.0;
       REQUIRE(a.registration_residual >= 0);
       REQUIRE(a.registration_residual == b.registration_residual);
       REQUIRE(a.registered_references == b.registered_references);
       REQUIRE(b.ms.at("total") <=
-              b.ms.at("localize") + b.ms.at("register") + b.ms.at("extract") + b.ms.at("score") + 1e-6);
+              b.ms.at("localize") + b.ms.at("register") + b.ms.at("extract") + prepare_ms + b.ms.at("score") +
+                  1e-6);
     }
   }
 

@@ -118,9 +118,11 @@ TEST_CASE("RegistrationJob: registered in parts, from two threads, the same evid
   imgdiff::RegistrationJob job(query, refs);
   REQUIRE(job.references() == 3);
   REQUIRE_THROWS_WITH(job.evidence(), Catch::Contains("not registered"));
+  REQUIRE(job.untaken() == 3);
   std::thread other([&] { job.work(); });
   job.work();
   other.join();
+  REQUIRE(job.untaken() == 0);
   double residual = -1;
   const cv::Mat got = job.evidence(&residual);
   REQUIRE(residual == want_residual);
@@ -133,6 +135,7 @@ TEST_CASE("RegistrationJob: registered in parts, from two threads, the same evid
   REQUIRE(first_two.references() == 2);
   first_two.register_reference(1);
   first_two.register_reference(0);
+  REQUIRE(first_two.untaken() == 2);  // by index: work() would take them again
   REQUIRE(cv::norm(first_two.evidence(), imgdiff::registered_evidence(query, {refs[0], refs[1]}), cv::NORM_INF) == 0);
   REQUIRE_THROWS_WITH(first_two.register_reference(2), Catch::Contains("no reference 2"));
   REQUIRE_THROWS_WITH(imgdiff::RegistrationJob(query, {}), Catch::Contains("no reference"));

@@ -186,6 +186,51 @@ TEST_CASE("add_probe_points carries the reference's keypoints into the query", "
                       Catch::Contains("320x240"));
 }
 
+TEST_CASE("prepare_verified then finish_verified equals detect_verified", "[sbow][verified]") {
+  const Pair& p = pair();
+  // Extra points at scales from the finest octave to the coarsest the image has: a
+  // separate pass over the scale space must describe them as the joint one does.
+  std::vector<Keypoint> extra;
+  const float scales[] = {1.2f, 2.5f, 5.0f, 11.0f, 24.0f, 40.0f};
+  for (int k = 0; k < 6; ++k) {
+    Keypoint e;
+    e.x = 200.0f + 45.0f * k + 0.37f;
+    e.y = 240.0f - 13.0f * k;
+    e.scale = scales[k];
+    extra.push_back(e);
+  }
+  const std::vector<const ImageFeatures*> refs{&p.reference};
+  for (const bool with_extra : {false, true}) {
+    const std::vector<Keypoint> ex = with_extra ? extra : std::vector<Keypoint>{};
+    const VerifiedDetection joint = detect_verified(p.query_image, p.query, refs, p.extractor, nullptr, {}, {}, ex);
+    VerifiedPlan plan = prepare_verified(p.query_image, p.query, refs, p.extractor);
+    REQUIRE(plan.probes() > 50);
+    REQUIRE(plan.points().size() == p.query.size() + plan.probes());
+    const VerifiedDetection split = finish_verified(std::move(plan), p.query_image, p.extractor, nullptr, {}, ex);
+    REQUIRE(split.probes == joint.probes);
+    REQUIRE(split.points.size() == joint.points.size());
+    REQUIRE(split.points.codes.size() == joint.points.codes.size());
+    for (std::size_t i = 0; i < joint.points.size(); ++i) {
+      REQUIRE(split.points.keypoints[i].x == joint.points.keypoints[i].x);
+      REQUIRE(split.points.keypoints[i].scale == joint.points.keypoints[i].scale);
+      REQUIRE(hamming(split.points.codes, i, joint.points.codes, i) == 0);
+    }
+    REQUIRE(split.scores.size() == joint.scores.size());
+    for (std::size_t i = 0; i < joint.scores.size(); ++i) REQUIRE(split.scores[i].likelihood == joint.scores[i].likelihood);
+    REQUIRE(split.stats.query_features == joint.stats.query_features);
+  }
+  // A plan is used once; an image of another size is refused.
+  VerifiedPlan plan = prepare_verified(p.query_image, p.query, refs, p.extractor);
+  REQUIRE_THROWS_WITH(finish_verified(std::move(plan), p.query_image(cv::Rect(0, 0, 320, 240)).clone(), p.extractor,
+                                      nullptr),
+                      Catch::Contains("320x240"));
+  VerifiedPlan used = prepare_verified(p.query_image, p.query, refs, p.extractor);
+  VerifiedPlan moved = std::move(used);
+  REQUIRE_THROWS_WITH(used.points(), Catch::Contains("used up"));
+  (void)finish_verified(std::move(moved), p.query_image, p.extractor, nullptr);
+  REQUIRE_THROWS_WITH(finish_verified(std::move(moved), p.query_image, p.extractor, nullptr), Catch::Contains("used up"));
+}
+
 TEST_CASE("group_regions groups nearby high scores and boxes them", "[sbow][regions]") {
   std::vector<FeatureScore> s;
   const auto add = [&](float x, float y, float score) {

@@ -500,9 +500,31 @@ class ChangeDetector {
         throw;
       }
       const double extract_ms = t.lap();
-      // Then this thread registers what the other has not taken yet.
+      // Then, while the other thread still has at least two references to register (it
+      // cannot be done before): the verified scorer's geometry and probe points, which need
+      // no image evidence (the references were published with the job); the evidence's blob
+      // peaks are described and everything is scored after it. Then (or else at once) this
+      // thread registers what the other has not taken yet. With less left to register, the
+      // registration is what the scoring waits for and the scorer runs after it as a whole
+      // (on both cores, not one: OpenCV runs one parallel loop at a time).
       const std::shared_ptr<imgdiff::RegistrationJob> job = job_future.get();
-      if (job) job->work();
+      std::vector<sbow::ImageFeatures> plan_references;
+      std::optional<sbow::VerifiedPlan> plan;
+      double prepare_ms = 0;
+      try {
+        if (job && job->untaken() >= 2) {
+          Timer tp;
+          for (int f : references) plan_references.push_back(keyframe_features(f));
+          std::vector<const sbow::ImageFeatures*> refs;
+          for (const auto& l : plan_references) refs.push_back(&l);
+          plan.emplace(sbow::prepare_verified(work, *query, refs, *extractor_, options_.verified));
+          prepare_ms = tp.lap();
+        }
+        if (job) job->work();
+      } catch (...) {
+        localized.wait();
+        throw;
+      }
       localized.get();
       // No readable reference image is an answer too (no evidence), not a reason to read
       // them again in the scorer.
@@ -513,14 +535,17 @@ class ChangeDetector {
         double residual = 0;
         cv::Mat map = job->evidence(&residual);
         early->evidence = gated_evidence(std::move(map), residual, job->references(), &early->registration);
+        early->plan = plan ? &*plan : nullptr;  // used up by the scorer
         const double ready_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
         register_ms = std::max(0.0, ready_ms - localize_ms);
       }
+      const bool plan_prepared = plan.has_value();
       r = score_query(image, work, std::move(*query), references, options, early ? &*early : nullptr);
       r.ms["extract"] = extract_ms;
       if (job) r.ms["register"] = register_ms;
+      if (plan_prepared) r.ms["prepare"] = prepare_ms;
       // Wall time: the stages overlapped.
-      r.ms["total"] = std::max(localize_ms + register_ms, extract_ms) + r.ms["score"];
+      r.ms["total"] = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
     } else {
       run_localize();
       r = detect_with_references(image, references_for(localization, options), options, work);
@@ -939,6 +964,9 @@ class ChangeDetector {
   struct EarlyEvidence {
     std::optional<ImageEvidence> evidence;
     Registration registration;
+    /// The verified scorer's geometry and probe points, prepared beside the registration
+    /// (used up by the scoring; null: the scorer fits them itself).
+    sbow::VerifiedPlan* plan = nullptr;
   };
 
   /// detect's scoring stage: the extracted `query` (of `work`, the image at the map's size)
@@ -1328,14 +1356,18 @@ class ChangeDetector {
       computed = image_evidence(background, image, refs, given_images, registration);
     }
     const std::optional<ImageEvidence>& ev = early ? early->evidence : computed;
-    if (!ev)
-      return sbow::detect_verified(image, query, refs, *extractor_, so.use_motion_prior ? prior_.get() : nullptr, so,
-                                   options_.verified);
+    const MotionAnomalyTest* prior = so.use_motion_prior ? prior_.get() : nullptr;
+    // A prepared plan gives the same detection as detect_verified (sbow tests it).
+    const auto verified = [&](const std::vector<Keypoint>& extra) {
+      if (early && early->plan) return sbow::finish_verified(std::move(*early->plan), image, *extractor_, prior, so, extra);
+      return sbow::detect_verified(image, query, refs, *extractor_, prior, so, options_.verified, extra);
+    };
+    if (!ev) return verified({});
     std::vector<imgdiff::ChangeBlob> found = imgdiff::change_blobs(ev->map, ev->blob_threshold, ev->blob_min_area);
     const std::vector<Keypoint> peaks = facade_detail::blob_peak_keypoints(found, image.size());
-    // The peaks are described with the probe points (one pass over the query's scale space).
-    sbow::VerifiedDetection vd = sbow::detect_verified(
-        image, query, refs, *extractor_, so.use_motion_prior ? prior_.get() : nullptr, so, options_.verified, peaks);
+    // Without a plan the peaks are described with the probe points (one pass over the
+    // query's scale space).
+    sbow::VerifiedDetection vd = verified(peaks);
     std::vector<cv::Point2f> at;
     for (const auto& k : vd.points.keypoints) at.emplace_back(k.x, k.y);
     const std::vector<float> e = imgdiff::sample(ev->map, at);
