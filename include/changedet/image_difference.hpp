@@ -10,6 +10,7 @@
 #include <optional>
 #include <memory>
 #include <string>
+#include <limits>
 #include <vector>
 
 #include <opencv2/core.hpp>
@@ -48,6 +49,10 @@ struct RegisteredEvidenceOptions {
   double sigma = 3.0;              ///< smoothing of the normalised difference (working pixels)
   float blob_threshold = 4.0f;     ///< change regions: connected pixels of evidence >= this
   int blob_min_area = 16;          ///< and at least this many of them (pixels at the query's size)
+  /// The point detect adds at each blob's peak takes its scale from the connected area of
+  /// evidence >= this around the blob (hysteresis: the whole object, not its strongest part;
+  /// docs/scoring.md measures it); = blob_threshold: the blob's own area.
+  float peak_extent_threshold = 3.0f;
   double weight = 4.0;             ///< bits of score per unit of evidence (facade: score = verified + weight * evidence)
   float max_evidence = 20.0f;      ///< evidence is clipped to [0, this] where it is added to a score
   /// detect: the evidence is used only when the references explain the query this well: the
@@ -179,8 +184,11 @@ struct ChangeBlob {
   int area = 0;       ///< pixels
 };
 /// The 8-connected blobs of `evidence` (CV_32F) >= threshold with at least min_area pixels,
-/// highest peak first.
-std::vector<ChangeBlob> change_blobs(const cv::Mat& evidence, float threshold, int min_area);
+/// highest peak first. With `extent_threshold` (<= threshold) a blob is instead a connected
+/// area >= extent_threshold that reaches threshold somewhere (hysteresis: the whole object
+/// around its strongest evidence); NaN (the default) = threshold.
+std::vector<ChangeBlob> change_blobs(const cv::Mat& evidence, float threshold, int min_area,
+                                     float extent_threshold = std::numeric_limits<float>::quiet_NaN());
 
 /// How much frames differ from their median where most of them agree: the mean over the
 /// frames of the median over pixels of |frame - median| (grey levels). Objects passing a

@@ -49,6 +49,8 @@ CHANGEDET_PYTHON_BINDINGS(10, image_difference) {
       .def_readwrite("sigma", &RegisteredEvidenceOptions::sigma, "smoothing of the difference, working pixels")
       .def_readwrite("blob_threshold", &RegisteredEvidenceOptions::blob_threshold, "regions: evidence at least this")
       .def_readwrite("blob_min_area", &RegisteredEvidenceOptions::blob_min_area, "regions: at least this many pixels")
+      .def_readwrite("peak_extent_threshold", &RegisteredEvidenceOptions::peak_extent_threshold,
+                     "detect's point at each blob's peak: its scale from the area of evidence >= this around the blob")
       .def_readwrite("weight", &RegisteredEvidenceOptions::weight, "bits of score per unit of evidence")
       .def_readwrite("max_evidence", &RegisteredEvidenceOptions::max_evidence, "evidence clipped to [0, this] in a score")
       .def_readwrite("max_residual", &RegisteredEvidenceOptions::max_residual,

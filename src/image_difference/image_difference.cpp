@@ -95,6 +95,10 @@ void RegisteredEvidenceOptions::check() const {
   check_evidence_fields("RegisteredEvidenceOptions", sigma, blob_threshold, blob_min_area, weight);
   CHANGEDET_CHECK(std::isfinite(max_evidence) && max_evidence > 0 && max_evidence <= 1000,
                   "RegisteredEvidenceOptions.max_evidence must be in (0, 1000], got " << max_evidence);
+  CHANGEDET_CHECK(std::isfinite(peak_extent_threshold) && peak_extent_threshold > 0 &&
+                      peak_extent_threshold <= blob_threshold,
+                  "RegisteredEvidenceOptions.peak_extent_threshold must be in (0, blob_threshold = "
+                      << blob_threshold << "], got " << peak_extent_threshold);
   CHANGEDET_CHECK(std::isfinite(max_residual) && max_residual > 0 && max_residual <= 100,
                   "RegisteredEvidenceOptions.max_residual must be in (0, 100], got " << max_residual);
 }
@@ -476,11 +480,16 @@ cv::Mat BackgroundModel::evidence(const cv::Mat& query, const BackgroundModelOpt
   return out;
 }
 
-std::vector<ChangeBlob> change_blobs(const cv::Mat& evidence, float threshold, int min_area) {
+std::vector<ChangeBlob> change_blobs(const cv::Mat& evidence, float threshold, int min_area, float extent_threshold) {
   CHANGEDET_CHECK(evidence.type() == CV_32F && !evidence.empty(), "change_blobs: expected a non-empty CV_32F map");
   CHANGEDET_CHECK(std::isfinite(threshold), "change_blobs: threshold must be finite");
   CHANGEDET_CHECK(min_area >= 1, "change_blobs: min_area must be >= 1, got " << min_area);
-  cv::Mat mask = evidence >= threshold;
+  if (std::isnan(extent_threshold)) extent_threshold = threshold;
+  CHANGEDET_CHECK(std::isfinite(extent_threshold) && extent_threshold <= threshold,
+                  "change_blobs: extent_threshold must be finite and at most threshold " << threshold << ", got "
+                                                                                          << extent_threshold);
+  // A blob is a connected region of evidence >= extent_threshold holding evidence >= threshold.
+  cv::Mat mask = evidence >= extent_threshold;
   cv::Mat labels, stats, centroids;
   const int n = cv::connectedComponentsWithStats(mask, labels, stats, centroids, 8, CV_32S);
   std::vector<ChangeBlob> blobs(n > 0 ? n - 1 : 0);
@@ -503,7 +512,8 @@ std::vector<ChangeBlob> change_blobs(const cv::Mat& evidence, float threshold, i
       }
     }
   }
-  blobs.erase(std::remove_if(blobs.begin(), blobs.end(), [&](const ChangeBlob& b) { return b.area < min_area; }),
+  blobs.erase(std::remove_if(blobs.begin(), blobs.end(),
+                             [&](const ChangeBlob& b) { return b.area < min_area || !(b.peak_value >= threshold); }),
               blobs.end());
   std::sort(blobs.begin(), blobs.end(), [](const ChangeBlob& a, const ChangeBlob& b) { return a.peak_value > b.peak_value; });
   return blobs;

@@ -515,6 +515,12 @@ TEST_CASE("read_options_file takes SPEC names and refuses typos", "[facade]") {
   REQUIRE(s.scorer.k == 7);
   set_option(s, "registered_flow", "fast");
   REQUIRE(s.registered.flow == "fast");
+  set_option(s, "registered_peak_extent_threshold", "2.5");
+  REQUIRE(s.registered.peak_extent_threshold == 2.5f);
+  set_option(s, "knn_words", "64");
+  set_option(s, "tree_checks", "256");
+  set_option(s, "max_rerank", "40");
+  REQUIRE((s.localization.knn_words == 64 && s.localization.tree_checks == 256 && s.localization.max_rerank == 40));
   set_option(s, "registered_flow", "slow");
   REQUIRE_THROWS_WITH(s.check(), Catch::Contains("ultrafast, fast or medium"));
   set_option(s, "registered_flow", "medium");

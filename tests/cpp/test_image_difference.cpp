@@ -323,4 +323,21 @@ TEST_CASE("change_blobs: connected areas above the threshold, highest first, sma
   REQUIRE(imgdiff::change_blobs(e, 100.0f, 1).empty());
   REQUIRE_THROWS_WITH(imgdiff::change_blobs(cv::Mat(), 1.0f, 1), Catch::Contains("CV_32F"));
   REQUIRE_THROWS_WITH(imgdiff::change_blobs(e, 1.0f, 0), Catch::Contains("min_area"));
+  // With an extent threshold: a blob is the area >= it around evidence >= the threshold. A
+  // halo of 3 around the second blob joins it; a patch of 3 touching nothing >= 4 is no blob.
+  e(cv::Rect(5, 5, 35, 30)).setTo(cv::Scalar(3), e(cv::Rect(5, 5, 35, 30)) < 3);
+  e(cv::Rect(5, 70, 20, 20)).setTo(cv::Scalar(3));
+  const auto grown = imgdiff::change_blobs(e, 4.0f, 16, 2.5f);
+  REQUIRE(grown.size() == 2);
+  REQUIRE(grown[1].peak_value == 9);
+  REQUIRE(grown[1].area == 35 * 30);
+  REQUIRE((grown[1].box.x0 == 5 && grown[1].box.y0 == 5 && grown[1].box.x1 == 40 && grown[1].box.y1 == 35));
+  REQUIRE(grown[0].area == 900);  // nothing around it
+  const auto same = imgdiff::change_blobs(e, 4.0f, 16, 4.0f);  // = the threshold: the plain blobs
+  REQUIRE(same.size() == 2);
+  REQUIRE(same[1].area == 20 * 15);
+  REQUIRE_THROWS_WITH(imgdiff::change_blobs(e, 4.0f, 16, 5.0f), Catch::Contains("at most threshold"));
+  imgdiff::RegisteredEvidenceOptions o;
+  o.peak_extent_threshold = o.blob_threshold + 1;
+  REQUIRE_THROWS_WITH(o.check(), Catch::Contains("peak_extent_threshold"));
 }

@@ -950,6 +950,7 @@ class ChangeDetector {
     cv::Mat map;            // CV_32F, the image's size
     float blob_threshold = 0;
     int blob_min_area = 1;
+    float peak_extent_threshold = std::numeric_limits<float>::infinity();  // >= blob_threshold: the blobs
     double weight = 0;      // bits per unit of evidence
     float max_evidence = std::numeric_limits<float>::infinity();
   };
@@ -1323,6 +1324,7 @@ class ChangeDetector {
     ev.map = std::move(map);
     ev.blob_threshold = options_.registered.blob_threshold;
     ev.blob_min_area = options_.registered.blob_min_area;
+    ev.peak_extent_threshold = options_.registered.peak_extent_threshold;
     ev.weight = options_.registered.weight;
     ev.max_evidence = options_.registered.max_evidence;
     if (registration) registration->references = count;
@@ -1364,7 +1366,13 @@ class ChangeDetector {
     };
     if (!ev) return verified({});
     std::vector<imgdiff::ChangeBlob> found = imgdiff::change_blobs(ev->map, ev->blob_threshold, ev->blob_min_area);
-    const std::vector<Keypoint> peaks = facade_detail::blob_peak_keypoints(found, image.size());
+    // The peak points' scale comes from the whole object around each blob (its area of
+    // evidence >= peak_extent_threshold), the regions from the blobs themselves.
+    const std::vector<Keypoint> peaks = facade_detail::blob_peak_keypoints(
+        ev->peak_extent_threshold < ev->blob_threshold
+            ? imgdiff::change_blobs(ev->map, ev->blob_threshold, ev->blob_min_area, ev->peak_extent_threshold)
+            : found,
+        image.size());
     // Without a plan the peaks are described with the probe points (one pass over the
     // query's scale space).
     sbow::VerifiedDetection vd = verified(peaks);

@@ -251,6 +251,7 @@ inline void set_option(ChangeDetectorOptions& o, const std::string& key, const s
   else if (key == "registered_sigma") o.registered.sigma = number();
   else if (key == "registered_blob_threshold") o.registered.blob_threshold = static_cast<float>(number());
   else if (key == "registered_blob_min_area") o.registered.blob_min_area = integer();
+  else if (key == "registered_peak_extent_threshold") o.registered.peak_extent_threshold = static_cast<float>(number());
   else if (key == "registered_weight") o.registered.weight = number();
   else if (key == "registered_max_evidence") o.registered.max_evidence = static_cast<float>(number());
   else if (key == "registered_max_residual") o.registered.max_residual = number();
