@@ -172,6 +172,11 @@ def test_registered_reference_images(loop, detector):
     bad.working_width = 4
     with pytest.raises(ValueError, match="working_width"):
         cd.registered_evidence(img, refs, bad)
+    bad = cd.RegisteredEvidenceOptions()
+    assert bad.peak_extent_threshold == pytest.approx(3.0) and bad.blob_threshold == pytest.approx(4.0)
+    bad.peak_extent_threshold = 5.0  # above blob_threshold: no hysteresis
+    with pytest.raises(ValueError, match="peak_extent_threshold"):
+        cd.registered_evidence(img, refs, bad)
     # a cheaper flow preset: the same kind of map, for less time (docs/scoring.md measures it)
     fast = cd.RegisteredEvidenceOptions()
     assert fast.flow == "medium"
