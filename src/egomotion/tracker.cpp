@@ -88,6 +88,7 @@ void KltTracker::reset() {
 }
 
 void KltTracker::end_all_tracks() {
+  for (std::size_t k : active_) tracks_[k].points.shrink_to_fit();
   active_.clear();
   prev_pyramid_.clear();
   if (!opt_.keep_finished_tracks) tracks_.clear();
@@ -224,8 +225,14 @@ TrackerFrameStats KltTracker::process(const cv::Mat& image) {
       if (ok) {
         tracks_[active_[i]].points.push_back(p1[i]);
         still_active.push_back(active_[i]);
+      } else {
+        // An ended track keeps its history (the motion prior learns from all of them): at
+        // its exact size, not the vector's doubled capacity.
+        tracks_[active_[i]].points.shrink_to_fit();
       }
     }
+  } else {
+    for (std::size_t k : active_) tracks_[k].points.shrink_to_fit();  // all of them end here
   }
   st.tracked = static_cast<int>(still_active.size());
   st.lost = static_cast<int>(active_.size()) - st.tracked;

@@ -337,6 +337,16 @@ TEST_CASE("KltTracker on KITTI frames: long tracks with whole history, checks", 
   const auto ids = tr.active_ids();
   CHECK(ids.size() == tr.active().size());
   for (std::size_t k : tr.active()) CHECK(tr.tracks()[k].end_frame() == 14);
+  // Ended tracks are kept at their exact size (a build holds every track of a route).
+  std::vector<bool> is_active(tr.tracks().size(), false);
+  for (std::size_t k : tr.active()) is_active[k] = true;
+  int ended = 0;
+  for (std::size_t k = 0; k < tr.tracks().size(); ++k)
+    if (!is_active[k]) {
+      ++ended;
+      CHECK(tr.tracks()[k].points.capacity() == tr.tracks()[k].points.size());
+    }
+  CHECK(ended > 100);
   // Colour input works, wrong sizes and types are errors.
   CHECK_NOTHROW(tr.process(seq->load_image(15, cv::IMREAD_COLOR)));
   CHECK_THROWS_WITH(tr.process(cv::Mat(100, 100, CV_8U, cv::Scalar(0))), Contains("100x100"));
@@ -345,6 +355,7 @@ TEST_CASE("KltTracker on KITTI frames: long tracks with whole history, checks", 
   // A black frame ends every track.
   const auto blank = tr.process(cv::Mat(376, 1241, CV_8U, cv::Scalar(0)));
   CHECK(blank.blank);
+  for (const Track& t : tr.tracks()) CHECK(t.points.capacity() == t.points.size());
   CHECK(blank.active == 0);
   CHECK(blank.tracked == 0);
   const auto after = tr.process(seq->load_image(16, cv::IMREAD_GRAYSCALE));
