@@ -90,10 +90,13 @@ class RegistrationJob {
   RegistrationJob& operator=(const RegistrationJob&) = delete;
   /// References to register (at most options.references).
   int references() const;
-  /// Registers reference r (each r once; distinct r may run on threads at once).
-  void register_reference(int r);
-  /// Registers the references no caller has taken yet, until none is left.
-  void work();
+  /// Registers reference r (each r once; distinct r may run on threads at once). True when
+  /// this call completed the set: every reference is registered now, and no other call
+  /// returns true.
+  bool register_reference(int r);
+  /// Registers the references no caller has taken yet, until none is left. True when this
+  /// call completed the set (so its caller may make the evidence while others are done).
+  bool work();
   /// References no work() call has taken yet (a caller deciding what to do first;
   /// register_reference by index does not count).
   int untaken() const;

@@ -135,6 +135,7 @@ struct RegistrationJob::State {
   std::vector<cv::Mat> grey;   // the references, grey
   std::vector<cv::Mat> diffs;  // per reference, once registered
   std::atomic<int> next{0};
+  std::atomic<int> completed{0};
 };
 
 RegistrationJob::RegistrationJob(const cv::Mat& query, const std::vector<cv::Mat>& references,
@@ -167,7 +168,7 @@ RegistrationJob::~RegistrationJob() = default;
 
 int RegistrationJob::references() const { return static_cast<int>(state_->grey.size()); }
 
-void RegistrationJob::register_reference(int r) {
+bool RegistrationJob::register_reference(int r) {
   State& st = *state_;
   CHANGEDET_CHECK(r >= 0 && r < references(), "RegistrationJob: no reference " << r);
   cv::Mat ref = st.grey[static_cast<std::size_t>(r)];
@@ -180,10 +181,13 @@ void RegistrationJob::register_reference(int r) {
               d);
   if (st.options.sigma > 0) cv::GaussianBlur(d, d, cv::Size(), st.options.sigma, st.options.sigma, cv::BORDER_REPLICATE);
   st.diffs[static_cast<std::size_t>(r)] = d;
+  return st.completed.fetch_add(1) + 1 == references();
 }
 
-void RegistrationJob::work() {
-  for (int r = state_->next++; r < references(); r = state_->next++) register_reference(r);
+bool RegistrationJob::work() {
+  bool last = false;
+  for (int r = state_->next++; r < references(); r = state_->next++) last = register_reference(r) || last;
+  return last;
 }
 
 int RegistrationJob::untaken() const { return std::max(0, references() - state_->next.load()); }

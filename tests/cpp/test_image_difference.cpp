@@ -119,10 +119,12 @@ TEST_CASE("RegistrationJob: registered in parts, from two threads, the same evid
   REQUIRE(job.references() == 3);
   REQUIRE_THROWS_WITH(job.evidence(), Catch::Contains("not registered"));
   REQUIRE(job.untaken() == 3);
-  std::thread other([&] { job.work(); });
-  job.work();
+  bool other_last = false;
+  std::thread other([&] { other_last = job.work(); });
+  const bool this_last = job.work();
   other.join();
   REQUIRE(job.untaken() == 0);
+  REQUIRE(this_last != other_last);  // exactly one of them completed the set
   double residual = -1;
   const cv::Mat got = job.evidence(&residual);
   REQUIRE(residual == want_residual);
@@ -133,8 +135,8 @@ TEST_CASE("RegistrationJob: registered in parts, from two threads, the same evid
   two.references = 2;
   imgdiff::RegistrationJob first_two(query, refs, two);
   REQUIRE(first_two.references() == 2);
-  first_two.register_reference(1);
-  first_two.register_reference(0);
+  REQUIRE_FALSE(first_two.register_reference(1));
+  REQUIRE(first_two.register_reference(0));  // the last of the two
   REQUIRE(first_two.untaken() == 2);  // by index: work() would take them again
   REQUIRE(cv::norm(first_two.evidence(), imgdiff::registered_evidence(query, {refs[0], refs[1]}), cv::NORM_INF) == 0);
   REQUIRE_THROWS_WITH(first_two.register_reference(2), Catch::Contains("no reference 2"));

@@ -471,6 +471,18 @@ class ChangeDetector {
       std::future<std::shared_ptr<imgdiff::RegistrationJob>> job_future = job_promise.get_future();
       std::vector<cv::Mat> reference_grey;
       bool early_tried = false;  // the references were read (none may have been readable)
+      // Made by whichever thread registers the last reference (RegistrationJob::work says
+      // which; the other may have nothing left to do then): the evidence, its gate, its
+      // blobs and their peak points. Read by this thread after joining the other.
+      std::optional<EarlyEvidence> made;
+      const auto make_evidence = [&](const imgdiff::RegistrationJob& j) {
+        EarlyEvidence e;
+        double residual = 0;
+        cv::Mat map = j.evidence(&residual);
+        e.evidence = gated_evidence(std::move(map), residual, j.references(), &e.registration);
+        if (e.evidence) e.blobs.emplace(evidence_blobs(*e.evidence, work.size()));
+        made = std::move(e);
+      };
       std::future<void> localized = facade_detail::start_single_threaded([&] {
         bool published = false;
         try {
@@ -485,7 +497,7 @@ class ChangeDetector {
           }
           job_promise.set_value(job);
           published = true;
-          if (job) job->work();
+          if (job && job->work()) make_evidence(*job);
         } catch (...) {
           if (!published) job_promise.set_value(nullptr);
           throw;
@@ -506,13 +518,17 @@ class ChangeDetector {
       // peaks are described and everything is scored after it. Then (or else at once) this
       // thread registers what the other has not taken yet. With less left to register, the
       // registration is what the scoring waits for and the scorer runs after it as a whole
-      // (on both cores, not one: OpenCV runs one parallel loop at a time).
+      // (on both cores, not one: OpenCV runs one parallel loop at a time). The preparation
+      // grows with the query's pixels, a registration does not (it works at working_width):
+      // at most twice that wide it is shorter than two registrations (640 px: 11.9 ms against
+      // ~8 ms a reference; 1024 px: 28 ms against ~9), wider it is not prepared early.
       const std::shared_ptr<imgdiff::RegistrationJob> job = job_future.get();
+      const bool prepare_pays = work.cols <= 2 * options_.registered.working_width;
       std::vector<sbow::ImageFeatures> plan_references;
       std::optional<sbow::VerifiedPlan> plan;
       double prepare_ms = 0;
       try {
-        if (job && job->untaken() >= 2) {
+        if (job && prepare_pays && job->untaken() >= 2) {
           Timer tp;
           for (int f : references) plan_references.push_back(keyframe_features(f));
           std::vector<const sbow::ImageFeatures*> refs;
@@ -520,7 +536,7 @@ class ChangeDetector {
           plan.emplace(sbow::prepare_verified(work, *query, refs, *extractor_, options_.verified));
           prepare_ms = tp.lap();
         }
-        if (job) job->work();
+        if (job && job->work()) make_evidence(*job);
       } catch (...) {
         localized.wait();
         throw;
@@ -532,9 +548,8 @@ class ChangeDetector {
       if (early_tried) early.emplace();
       double register_ms = 0;
       if (job) {
-        double residual = 0;
-        cv::Mat map = job->evidence(&residual);
-        early->evidence = gated_evidence(std::move(map), residual, job->references(), &early->registration);
+        if (!made) make_evidence(*job);  // (each reference was registered by one of the two)
+        early = std::move(made);
         early->plan = plan ? &*plan : nullptr;  // used up by the scorer
         const double ready_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
         register_ms = std::max(0.0, ready_ms - localize_ms);
@@ -962,12 +977,32 @@ class ChangeDetector {
   // A moving camera's evidence computed before the query's features are (detect registers
   // the references beside the extraction): what image_evidence would give for those
   // references.
+  // An evidence map's blobs (the regions' source) and the points detect adds at their peaks.
+  struct EvidenceBlobs {
+    std::vector<imgdiff::ChangeBlob> found;
+    std::vector<Keypoint> peaks;
+  };
+  EvidenceBlobs evidence_blobs(const ImageEvidence& ev, cv::Size image) const {
+    EvidenceBlobs b;
+    b.found = imgdiff::change_blobs(ev.map, ev.blob_threshold, ev.blob_min_area);
+    // The peak points' scale comes from the whole object around each blob (its area of
+    // evidence >= peak_extent_threshold), the regions from the blobs themselves.
+    b.peaks = facade_detail::blob_peak_keypoints(
+        ev.peak_extent_threshold < ev.blob_threshold
+            ? imgdiff::change_blobs(ev.map, ev.blob_threshold, ev.blob_min_area, ev.peak_extent_threshold)
+            : b.found,
+        image);
+    return b;
+  }
+
   struct EarlyEvidence {
     std::optional<ImageEvidence> evidence;
     Registration registration;
     /// The verified scorer's geometry and probe points, prepared beside the registration
     /// (used up by the scoring; null: the scorer fits them itself).
     sbow::VerifiedPlan* plan = nullptr;
+    /// The evidence's blobs and peak points, when already made.
+    std::optional<EvidenceBlobs> blobs;
   };
 
   /// detect's scoring stage: the extracted `query` (of `work`, the image at the map's size)
@@ -1365,14 +1400,9 @@ class ChangeDetector {
       return sbow::detect_verified(image, query, refs, *extractor_, prior, so, options_.verified, extra);
     };
     if (!ev) return verified({});
-    std::vector<imgdiff::ChangeBlob> found = imgdiff::change_blobs(ev->map, ev->blob_threshold, ev->blob_min_area);
-    // The peak points' scale comes from the whole object around each blob (its area of
-    // evidence >= peak_extent_threshold), the regions from the blobs themselves.
-    const std::vector<Keypoint> peaks = facade_detail::blob_peak_keypoints(
-        ev->peak_extent_threshold < ev->blob_threshold
-            ? imgdiff::change_blobs(ev->map, ev->blob_threshold, ev->blob_min_area, ev->peak_extent_threshold)
-            : found,
-        image.size());
+    EvidenceBlobs eb = early && early->blobs ? *early->blobs : evidence_blobs(*ev, image.size());
+    std::vector<imgdiff::ChangeBlob>& found = eb.found;
+    const std::vector<Keypoint>& peaks = eb.peaks;
     // Without a plan the peaks are described with the probe points (one pass over the
     // query's scale space).
     sbow::VerifiedDetection vd = verified(peaks);
