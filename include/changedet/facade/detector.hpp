@@ -548,7 +548,9 @@ class ChangeDetector {
       if (early_tried) early.emplace();
       double register_ms = 0;
       if (job) {
-        if (!made) make_evidence(*job);  // (each reference was registered by one of the two)
+        // Each reference was registered by one of the two threads, and the one that
+        // registered the last made the evidence.
+        CHANGEDET_RUNTIME(made.has_value(), "ChangeDetector::detect: the registration's evidence was not made");
         early = std::move(made);
         early->plan = plan ? &*plan : nullptr;  // used up by the scorer
         const double ready_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
