@@ -394,9 +394,9 @@ class VerifiedPlan {
   const ImageFeatures& points() const;
   /// Probe points appended so far.
   std::size_t probes() const;
+  struct Impl;  ///< opaque (src/sbow/verified.cpp)
 
  private:
-  struct Impl;
   explicit VerifiedPlan(std::unique_ptr<Impl> impl);
   std::unique_ptr<Impl> impl_;
   friend VerifiedPlan prepare_verified(const cv::Mat&, const ImageFeatures&, const std::vector<const ImageFeatures*>&,

@@ -747,26 +747,6 @@ ImageFeatures add_probe_points(const cv::Mat& image, const ImageFeatures& query,
   return with_probes(image, query, g, extractor, options, added);
 }
 
-VerifiedDetection detect_verified(const cv::Mat& image, const ImageFeatures& query,
-                                  const std::vector<const ImageFeatures*>& references, const FeatureExtractor& extractor,
-                                  const MotionAnomalyTest* prior, const ScorerOptions& paper_options,
-                                  const VerifiedScorerOptions& options, const std::vector<Keypoint>& extra_points) {
-  const auto t0 = std::chrono::steady_clock::now();
-  options.check();
-  query.check();
-  check_probe_inputs(image, query);
-  VerifiedDetection out;
-  Geometry g = fit_geometry(query, references, options, "detect_verified");
-  const double ms_geometry = ms_since(t0);
-  const auto t1 = std::chrono::steady_clock::now();
-  out.points = with_probes(image, query, g, extractor, options, &out.probes, extra_points);
-  const double ms_probes = ms_since(t1);
-  out.scores = score_with_geometry(out.points, std::move(g), references, prior, paper_options, options, &out.stats, t0);
-  out.stats.ms_geometry = ms_geometry;
-  out.stats.ms_probes = ms_probes;
-  return out;
-}
-
 struct VerifiedPlan::Impl {
   Geometry geometry;
   ImageFeatures points;
@@ -775,6 +755,61 @@ struct VerifiedPlan::Impl {
   std::size_t probes = 0;
   double ms_geometry = 0, ms_probes = 0, ms = 0;
 };
+
+namespace {
+
+// The geometry fitted on the query, then the query's points with the probes and `extra`
+// (described in one pass): the first half of detect_verified, and all of prepare_verified.
+std::unique_ptr<VerifiedPlan::Impl> make_plan(const cv::Mat& image, const ImageFeatures& query,
+                                              const std::vector<const ImageFeatures*>& references,
+                                              const FeatureExtractor& extractor, const VerifiedScorerOptions& options,
+                                              const std::vector<Keypoint>& extra, const char* what) {
+  const auto t0 = std::chrono::steady_clock::now();
+  options.check();
+  query.check();
+  check_probe_inputs(image, query);
+  auto p = std::make_unique<VerifiedPlan::Impl>();
+  p->options = options;
+  p->references = references;
+  p->geometry = fit_geometry(query, references, options, what);
+  p->ms_geometry = ms_since(t0);
+  const auto t1 = std::chrono::steady_clock::now();
+  p->points = with_probes(image, query, p->geometry, extractor, options, &p->probes, extra);
+  p->ms_probes = ms_since(t1);
+  p->ms = ms_since(t0);
+  return p;
+}
+
+// The second half: `extra` described in a pass of its own (when any), then every score.
+VerifiedDetection finish_plan(VerifiedPlan::Impl& p, const cv::Mat& image, const FeatureExtractor& extractor,
+                              const MotionAnomalyTest* prior, const ScorerOptions& paper_options,
+                              const std::vector<Keypoint>& extra) {
+  const auto t1 = std::chrono::steady_clock::now();
+  VerifiedDetection out;
+  out.points = std::move(p.points);
+  append_described(out.points, image, extractor, extra);
+  out.probes = p.probes + extra.size();
+  const double ms_extra = ms_since(t1);
+  // ms_total counts both halves, not the time between them.
+  const auto t0 = std::chrono::steady_clock::now() -
+                  std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                      std::chrono::duration<double, std::milli>(p.ms + ms_extra));
+  out.scores = score_with_geometry(out.points, std::move(p.geometry), p.references, prior, paper_options, p.options,
+                                   &out.stats, t0);
+  out.stats.ms_geometry = p.ms_geometry;
+  out.stats.ms_probes = p.ms_probes + ms_extra;
+  return out;
+}
+
+}  // namespace
+
+VerifiedDetection detect_verified(const cv::Mat& image, const ImageFeatures& query,
+                                  const std::vector<const ImageFeatures*>& references, const FeatureExtractor& extractor,
+                                  const MotionAnomalyTest* prior, const ScorerOptions& paper_options,
+                                  const VerifiedScorerOptions& options, const std::vector<Keypoint>& extra_points) {
+  const auto plan = make_plan(image, query, references, extractor, options, extra_points, "detect_verified");
+  return finish_plan(*plan, image, extractor, prior, paper_options, {});
+}
 
 VerifiedPlan::VerifiedPlan(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
 VerifiedPlan::VerifiedPlan(VerifiedPlan&&) noexcept = default;
@@ -792,47 +827,19 @@ std::size_t VerifiedPlan::probes() const {
 VerifiedPlan prepare_verified(const cv::Mat& image, const ImageFeatures& query,
                               const std::vector<const ImageFeatures*>& references, const FeatureExtractor& extractor,
                               const VerifiedScorerOptions& options) {
-  const auto t0 = std::chrono::steady_clock::now();
-  options.check();
-  query.check();
-  check_probe_inputs(image, query);
-  auto p = std::make_unique<VerifiedPlan::Impl>();
-  p->options = options;
-  p->references = references;
-  p->geometry = fit_geometry(query, references, options, "prepare_verified");
-  p->ms_geometry = ms_since(t0);
-  const auto t1 = std::chrono::steady_clock::now();
-  p->points = with_probes(image, query, p->geometry, extractor, options, &p->probes);
-  p->ms_probes = ms_since(t1);
-  p->ms = ms_since(t0);
-  return VerifiedPlan(std::move(p));
+  return VerifiedPlan(make_plan(image, query, references, extractor, options, {}, "prepare_verified"));
 }
 
 VerifiedDetection finish_verified(VerifiedPlan plan, const cv::Mat& image, const FeatureExtractor& extractor,
                                   const MotionAnomalyTest* prior, const ScorerOptions& paper_options,
                                   const std::vector<Keypoint>& extra_points) {
   CHANGEDET_CHECK(plan.impl_ != nullptr, "finish_verified: the plan was used up already");
-  VerifiedPlan::Impl& p = *plan.impl_;
-  const auto t1 = std::chrono::steady_clock::now();
   check_image(image, "finish_verified: image");
-  CHANGEDET_CHECK(p.points.image_width == image.cols && p.points.image_height == image.rows,
-                  "finish_verified: the plan is of a " << p.points.image_width << "x" << p.points.image_height
+  const ImageFeatures& pts = plan.impl_->points;
+  CHANGEDET_CHECK(pts.image_width == image.cols && pts.image_height == image.rows,
+                  "finish_verified: the plan is of a " << pts.image_width << "x" << pts.image_height
                                                        << " image, the image is " << image.cols << "x" << image.rows);
-  VerifiedDetection out;
-  out.points = std::move(p.points);
-  append_described(out.points, image, extractor, extra_points);
-  out.probes = p.probes + extra_points.size();
-  const double ms_extra = ms_since(t1);
-  // ms_total counts both steps, not the time between them.
-  const auto t0 = std::chrono::steady_clock::now() -
-                  std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-                      std::chrono::duration<double, std::milli>(p.ms + ms_extra));
-  out.scores = score_with_geometry(out.points, std::move(p.geometry), p.references, prior, paper_options, p.options,
-                                   &out.stats, t0);
-  out.stats.ms_geometry = p.ms_geometry;
-  out.stats.ms_probes = p.ms_probes + ms_extra;
-  plan.impl_.reset();
-  return out;
+  return finish_plan(*plan.impl_, image, extractor, prior, paper_options, extra_points);
 }
 
 std::vector<ChangeRegion> group_regions(const std::vector<FeatureScore>& scores, cv::Size image_size,

@@ -553,6 +553,7 @@ class ChangeDetector {
         CHANGEDET_RUNTIME(made.has_value(), "ChangeDetector::detect: the registration's evidence was not made");
         early = std::move(made);
         early->plan = plan ? &*plan : nullptr;  // used up by the scorer
+        if (plan) early->references = &plan_references;
         const double ready_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
         register_ms = std::max(0.0, ready_ms - localize_ms);
       }
@@ -1005,6 +1006,8 @@ class ChangeDetector {
     sbow::VerifiedPlan* plan = nullptr;
     /// The evidence's blobs and peak points, when already made.
     std::optional<EvidenceBlobs> blobs;
+    /// The references' keyframe features, when already loaded (the plan points into them).
+    const std::vector<sbow::ImageFeatures>* references = nullptr;
   };
 
   /// detect's scoring stage: the extracted `query` (of `work`, the image at the map's size)
@@ -1019,9 +1022,10 @@ class ChangeDetector {
     Timer t;
     r.ms["localize"] = 0;
     std::vector<sbow::ImageFeatures> loaded;
-    for (int f : r.references) loaded.push_back(keyframe_features(f));
+    if (!(early && early->references))
+      for (int f : r.references) loaded.push_back(keyframe_features(f));
     std::vector<const sbow::ImageFeatures*> refs;
-    for (const auto& l : loaded) refs.push_back(&l);
+    for (const auto& l : early && early->references ? *early->references : loaded) refs.push_back(&l);
     // The verified scorer also looks where the references expect structure (probe points);
     // the paper's scorers keep SPEC.md's points.
     std::optional<std::vector<imgdiff::ChangeBlob>> blobs;
